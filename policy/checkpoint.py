@@ -22,7 +22,7 @@ from .data import NormStats
 from .model import UniWAM
 from .tokenizer import build_tokenizer
 
-__all__ = ["save_checkpoint", "load_checkpoint", "has_checkpoint"]
+__all__ = ["save_checkpoint", "load_checkpoint", "has_checkpoint", "export_checkpoint"]
 
 _FILES = ("model.safetensors", "config.json", "norm_stats.json", "train_state.json")
 
@@ -115,3 +115,33 @@ def load_optimizer(path: str, optimizer: torch.optim.Optimizer, device="cpu") ->
         state.setdefault(int(idx), {})[name] = v
     optimizer.load_state_dict({"state": state, "param_groups": groups})
     return True
+
+
+def export_checkpoint(src: str, dst: str, dtype: torch.dtype = torch.bfloat16) -> dict:
+    """Copy a checkpoint for shipping: weights cast to ``dtype`` (floating tensors only), no
+    optimizer state. ``load_checkpoint`` reads it as usual (weights are cast back to the model's
+    fp32 parameters). Returns ``{"bytes", "params"}`` of the written weights.
+    """
+    import shutil
+
+    from safetensors.torch import load_file
+
+    if not has_checkpoint(src):
+        raise ValueError(f"no checkpoint in {src!r} (needs {', '.join(_FILES)})")
+    if os.path.abspath(src) == os.path.abspath(dst):
+        raise ValueError(f"export destination must differ from the source, got {dst!r}")
+    os.makedirs(dst, exist_ok=True)
+    tensors = load_file(os.path.join(src, "model.safetensors"))
+    cast = {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in tensors.items()}
+    _atomic_st(os.path.join(dst, "model.safetensors"), cast)
+    for name in ("config.json", "norm_stats.json", "train_log.jsonl", "tokenizer_log.jsonl",
+                 "loss_curve.png"):
+        if os.path.isfile(os.path.join(src, name)):
+            shutil.copyfile(os.path.join(src, name), os.path.join(dst, name + ".tmp"))
+            os.replace(os.path.join(dst, name + ".tmp"), os.path.join(dst, name))
+    with open(os.path.join(src, "train_state.json")) as f:
+        state = json.load(f)
+    state["exported_dtype"] = str(dtype).replace("torch.", "")
+    _atomic_json(os.path.join(dst, "train_state.json"), state)  # written last
+    return {"bytes": os.path.getsize(os.path.join(dst, "model.safetensors")),
+            "params": int(sum(v.numel() for v in tensors.values()))}

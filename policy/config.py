@@ -1,4 +1,4 @@
-"""Configuration presets for the UniWAM policy (``tiny``, ``small``, ``paper``).
+"""Configuration presets for the UniWAM policy (``tiny``, ``small``, ``medium``, ``paper``).
 
 All configs are frozen dataclasses validated in ``__post_init__`` (errors are ``ValueError``
 naming the bad value). They round-trip through plain JSON dicts (``to_dict``/``from_dict``) so a
@@ -292,8 +292,30 @@ def _tiny() -> UniWAMConfig:
 
 
 def _small() -> UniWAMConfig:
+    # Sized for the shipped checkpoint (<= 15 MB of bf16 safetensors, ~7.1M parameters with the
+    # tokenizer) and for CPU closed-loop evaluation: half-resolution canvas (the env's 384x320
+    # images are resized to 192x160), 30 tokens per latent.
     return UniWAMConfig(
         name="small",
+        tokenizer=TokenizerConfig(
+            canvas_hw=(160, 192), spatial_stride=16, latent_channels=16, hidden=(16, 32, 64, 64)
+        ),
+        model=ModelConfig(
+            video_dim=192, video_ffn=768, action_dim=160, action_ffn=640, layers=6, heads=4,
+            head_dim=48, patch=2, horizon=16, text_dim=128, text_vocab=1024, text_len=16,
+            state_dim=32, time_freq_dim=128,
+        ),
+        train=TrainConfig(lr=5e-4, batch_size=64, warmup_steps=200, prefix_max=6,
+                          tokenizer_steps=1000),
+    )
+
+
+def _medium() -> UniWAMConfig:
+    # One-GPU scale at the full 384x320 canvas (120 tokens per latent), 31.5M parameters: the
+    # configuration behind the H100/H200 "small" numbers measured before the small preset was
+    # resized for shipping.
+    return UniWAMConfig(
+        name="medium",
         tokenizer=TokenizerConfig(spatial_stride=16, latent_channels=16, hidden=(32, 64, 96, 128)),
         model=ModelConfig(
             video_dim=384, video_ffn=1536, action_dim=256, action_ffn=1024, layers=8, heads=6,
@@ -323,7 +345,7 @@ def _paper() -> UniWAMConfig:
     )
 
 
-PRESETS = {"tiny": _tiny, "small": _small, "paper": _paper}
+PRESETS = {"tiny": _tiny, "small": _small, "medium": _medium, "paper": _paper}
 
 
 def get_preset(name: str) -> UniWAMConfig:

@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt-every", type=int, default=None)
     p.add_argument("--compile", action="store_true", help="torch.compile each packed MoT layer")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="wall-clock budget for the policy stage: stop at the first step past it, "
+                        "save the checkpoint and exit 0 (rerun with the same --out to go on)")
     p.add_argument("--distributed", action="store_true",
                    help="multi-process training under torchrun (nccl on CUDA, gloo on CPU); "
                         "implied when WORLD_SIZE > 1. --batch-size is the global batch")
@@ -150,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.steps < 0:
         raise ValueError(f"--steps must be >= 0, got {args.steps}")
+    if args.max_minutes is not None and args.max_minutes <= 0:
+        raise ValueError(f"--max-minutes must be > 0, got {args.max_minutes}")
     if args.distributed or int(os.environ.get("WORLD_SIZE", "1")) > 1:
         from .distributed import train_distributed
 
@@ -206,12 +211,24 @@ def main(argv: list[str] | None = None) -> int:
         it = tqdm(it, initial=start, total=total, desc="train", dynamic_ncols=True)
     model.train()
     t0 = time.time()
+    deadline = None if args.max_minutes is None else t0 + 60.0 * args.max_minutes
     acc: dict[str, list[float]] = {k: [] for k in LOG_KEYS}
+
+    def make_batch(step: int) -> dict:
+        # The batch of a step depends on (seed, step) alone, so building it one step ahead on a
+        # worker thread (overlapping the accelerator) changes nothing in what is trained on.
+        return collate(sampler.sample(np.random.default_rng([args.seed, step]), tc.batch_size),
+                       cfg, stats)
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1)
+    nxt = pool.submit(make_batch, start) if start < total else None
     with open(log_path, "a") as log:
         for step in it:
-            rng = np.random.default_rng([args.seed, step])
             gen = torch.Generator().manual_seed(args.seed * 1_000_003 + step)
-            batch = collate(sampler.sample(rng, tc.batch_size), cfg, stats)
+            batch = nxt.result()
+            nxt = pool.submit(make_batch, step + 1) if step + 1 < total else None
             lr = lr_at(step, total, tc.lr, tc.warmup_steps)
             for g in opt.param_groups:
                 g["lr"] = lr
@@ -224,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
             for k in LOG_KEYS:
                 acc[k].append(float(losses[k].detach()))
             done = step + 1
-            if done % tc.log_every == 0 or done == total:
+            out_of_time = deadline is not None and time.time() > deadline
+            if done % tc.log_every == 0 or done == total or (out_of_time and acc["loss"]):
                 row = {"step": done, **{k: float(np.mean(v)) for k, v in acc.items()},
                        "lr": lr, "grad_norm": float(gnorm), "n_nav": batch["counts"]["nav"],
                        "n_manip": batch["counts"]["manip"], "time_s": round(time.time() - t0, 2)}
@@ -233,9 +251,14 @@ def main(argv: list[str] | None = None) -> int:
                 acc = {k: [] for k in LOG_KEYS}
                 if progress:
                     it.set_postfix(loss=f"{row['loss']:.3f}")
-            if done % tc.ckpt_every == 0 or done == total:
+            if done % tc.ckpt_every == 0 or done == total or out_of_time:
                 state["step"] = done
                 save_checkpoint(args.out, model, tokenizer, cfg, stats, state, opt)
+            if out_of_time and done < total:
+                print(f"--max-minutes {args.max_minutes} reached at step {done}/{total}; "
+                      f"checkpoint saved in {args.out}", file=sys.stderr)
+                break
+    pool.shutdown(wait=True, cancel_futures=True)
     if start >= total:
         state["step"] = max(start, int(state["step"]))
         save_checkpoint(args.out, model, tokenizer, cfg, stats, state, opt)
