@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt-every", type=int, default=None)
     p.add_argument("--compile", action="store_true", help="torch.compile each packed MoT layer")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME",
+                   help="architecture variant or ablation applied to the preset (repeatable; "
+                        "see uniwam_policy.variants.NAMES); ignored when resuming")
     p.add_argument("--max-minutes", type=float, default=None,
                    help="wall-clock budget for the policy stage: stop at the first step past it, "
                         "save the checkpoint and exit 0 (rerun with the same --out to go on)")
@@ -170,8 +173,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"note: resuming a {state['preset']!r} checkpoint from {args.out} "
                   f"(ignoring --preset {args.preset})", file=sys.stderr)
     else:
-        cfg = get_preset(args.preset)
-        state = {"step": 0, "seed": args.seed, "preset": args.preset, "tokenizer_trained": False}
+        from .variants import apply as apply_variants
+
+        cfg = apply_variants(get_preset(args.preset), *args.variant)
+        state = {"step": 0, "seed": args.seed, "preset": args.preset, "tokenizer_trained": False,
+                 "variants": list(args.variant)}
     over = {k: v for k, v in {
         "batch_size": args.batch_size, "tokenizer_steps": args.tokenizer_steps, "lr": args.lr,
         "log_every": args.log_every, "ckpt_every": args.ckpt_every}.items() if v is not None}
