@@ -1,0 +1,72 @@
+#!/usr/bin/env bash
+# Recipe of the shipped UniWAM checkpoint (checkpoints/uniwam-small-mapnav, see its README.md).
+# Runs on one GPU machine in about 9 minutes: MAP-Data generation on the CPUs (multi-room and
+# single-room procedural scenes, seeds disjoint from the map-nav evaluation split), export to npz
+# at the small preset's canvas, UniWAM `small` training on the GPU for a fixed wall-clock
+# budget, and a bf16 export of the weights to $OUT/ckpt. Knobs are environment variables (below);
+# a toy-sized local run: SCENES=1 EPT=1 STEPS=4 TRAIN_MIN=1 DEVICE=cpu TOK_STEPS=2 PY=.venv/bin/python
+set -uo pipefail
+OUT=${OUT:-/tmp/ship_out}; mkdir -p "$OUT"
+source scripts/device_env.sh || exit 1
+export WORK=${WORK:-/tmp/ship} OUT; mkdir -p "$WORK"
+SCENES=${SCENES:-15}        # per generator run (two runs: multi-room and single-room scenes)
+EPT=${EPT:-4}              # episodes per target (3 targets per scene)
+WORKERS=${WORKERS:-7}       # per generator run
+GEN_S=${GEN_S:-190}         # generation wall-clock cap (finished episodes are kept, resumable)
+STEPS=${STEPS:-4000}; TRAIN_MIN=${TRAIN_MIN:-4.0}; DEVICE=${DEVICE:-cuda}; TOK_STEPS=${TOK_STEPS:-1000}
+t0=$(date +%s)
+for spec in "multi:1000:" "single:2000:--rooms 1"; do
+  IFS=: read name seed extra <<< "$spec"
+  timeout -s INT "$GEN_S" $PY -m uniwam_sim.cli mapdata --scenes "$SCENES" --targets-per-scene 3 \
+    --episodes-per-target "$EPT" --seed "$seed" --workers "$WORKERS" $extra --out "$WORK/md_$name" --quiet \
+    > "$WORK/gen_$name.log" 2>&1 &
+done
+wait
+echo "generation: $(( $(date +%s) - t0 )) s"; t1=$(date +%s)
+$PY - <<'PY' || exit 1
+import json, os, sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+import numpy as np
+from uniwam_policy.config import get_preset
+from uniwam_policy.data import _resize, save_episode
+from uniwam_sim.mapdata.dataset import _manifest, load_episode
+
+work = Path(os.environ.get("WORK", "/tmp/ship"))
+H, W = get_preset("small").tokenizer.canvas_hw
+
+def one(args):
+    src, row, dst = args
+    ep = load_episode(Path(src) / row["path"])
+    # the same resize obs_canvas applies to the env's images at inference
+    ep["frames"] = np.stack([_resize(f, H, W) for f in ep["frames"]])
+    save_episode(str(dst), ep)
+    return len(ep["frames"])
+
+jobs = []
+for d in sorted(work.glob("md_*")):
+    if not (d / "manifest.jsonl").is_file():
+        continue
+    out = work / "npz" / d.name
+    out.mkdir(parents=True, exist_ok=True)
+    jobs += [(str(d), r, out / f"{r['id']}.npz") for r in _manifest(d)]
+with ProcessPoolExecutor(min(16, os.cpu_count())) as pool:
+    frames = list(pool.map(one, jobs, chunksize=4))
+summary = {"episodes": len(jobs), "frames": int(sum(frames)),
+           "by_source": {d.name: sum(1 for j in jobs if Path(j[0]).name == d.name) for d in work.glob("md_*")}}
+json.dump(summary, open(os.path.join(os.environ["OUT"], "data_summary.json"), "w"), indent=1)
+print("exported", summary)
+PY
+echo "export: $(( $(date +%s) - t1 )) s"; t2=$(date +%s)
+$PY -m uniwam_policy.train --preset small --data "$WORK/npz" --steps "$STEPS" --seed 0 \
+  --out "$WORK/ckpt" --device "$DEVICE" --tokenizer-steps "$TOK_STEPS" --no-progress \
+  --max-minutes "$TRAIN_MIN" 2>&1 | tail -5 || exit 1
+echo "train: $(( $(date +%s) - t2 )) s"
+$PY - <<'PY'
+import json, os
+from uniwam_policy.checkpoint import export_checkpoint
+work = os.environ.get("WORK", "/tmp/ship")
+info = export_checkpoint(os.path.join(work, "ckpt"), os.path.join(os.environ["OUT"], "ckpt"))
+print("shipped", info)
+PY
+echo "total: $(( $(date +%s) - t0 )) s"
