@@ -33,6 +33,9 @@ __all__ = [
     "MANIP_ACT_DIM",
     "MANIP_AUX_DIM",
     "STREAMS",
+    "ARCHS",
+    "NAV_ACTIONS",
+    "MANIP_FRAMES",
 ]
 
 STREAMS = ("nav", "manip")
@@ -40,6 +43,11 @@ NAV_ACT_DIM = 3  # dx, dy, dtheta
 NAV_AUX_DIM = 6  # bbox (u0, v0, u1, v1) | map_uv (u, v)
 MANIP_ACT_DIM = 20  # per arm [xyz 3, rot6d 6, gripper 1] x 2
 MANIP_AUX_DIM = 6  # tracks (u, v) x 2 arms | visibility x 2 arms
+# Architecture variants (report: Comparison of Unified Architectures), see ``uniwam_policy.model``:
+# "mixed" (d, UniWAM), "unified" (a), "separate" (b), "concat" (c).
+ARCHS = ("mixed", "unified", "separate", "concat")
+NAV_ACTIONS = ("pose", "velocity")  # (dx, dy, dtheta) increments, or the (v, omega) ablation
+MANIP_FRAMES = ("camera", "base")  # EEF targets in the main-camera frame, or the robot-base frame
 
 
 def _pos(name: str, value: Any) -> None:
@@ -131,6 +139,12 @@ class ModelConfig:
     state_dim: int = 32  # proprio state zero-padded to this length
     time_freq_dim: int = 256
     qk_norm: bool = True
+    # --- variants and ablations (``uniwam_policy.variants``); the defaults are UniWAM itself
+    arch: str = "mixed"  # one of ARCHS
+    nav_action: str = "pose"  # one of NAV_ACTIONS
+    nav_aux_bbox: bool = True  # False: the target-box aux dims are removed from the nav vector
+    nav_aux_map: bool = True  # False: the projected-MAP aux dims are removed from the nav vector
+    manip_frame: str = "camera"  # one of MANIP_FRAMES
 
     def __post_init__(self) -> None:
         for n in (
@@ -145,6 +159,14 @@ class ModelConfig:
             raise ValueError(f"time_freq_dim must be even, got {self.time_freq_dim}")
         if self.text_encoder not in ("hash", "minilm"):
             raise ValueError(f"text_encoder must be 'hash' or 'minilm', got {self.text_encoder!r}")
+        for n, valid in (("arch", ARCHS), ("nav_action", NAV_ACTIONS),
+                         ("manip_frame", MANIP_FRAMES)):
+            if getattr(self, n) not in valid:
+                raise ValueError(f"{n} must be one of {', '.join(map(repr, valid))}, got "
+                                 f"{getattr(self, n)!r}")
+        for n in ("nav_aux_bbox", "nav_aux_map"):
+            if not isinstance(getattr(self, n), (bool, np.bool_)):
+                raise ValueError(f"{n} must be a bool, got {getattr(self, n)!r}")
 
     @property
     def attn_dim(self) -> int:

@@ -26,6 +26,9 @@ Manipulation episode (``stream="manip"``)::
     state         float32 (T, S)
     instruction   str
     active        bool    (T,)              optional: the arm moves (for idle/active windows)
+    T_base_cam    float32 (T, 4, 4)         optional: main camera pose (OpenCV axes) in the
+                                            robot base (root-body) frame; needed by the
+                                            ``eef_base`` ablation (``manip_frame="base"``)
 
 Targets of the window starting at frame t (horizon H, report eq. uniwam-aux):
 
@@ -36,6 +39,19 @@ Targets of the window starting at frame t (horizon H, report eq. uniwam-aux):
   (1.0 visible / 0.0 not) counts wherever the code is not 0;
 * positions past the episode end are padding (masked). Video: frames t, t+4, ..., t+32
   (clamped); future latent j is supervised only if all its frames exist.
+
+Ablations (``ModelConfig`` fields, see ``uniwam_policy.variants``):
+
+* ``nav_action="velocity"``: ``act[i] = (v, omega)`` of the tick from frame t+i to t+1+i:
+  v = forward displacement in the base frame at t+i times ``CONTROL_HZ`` (m/s; lateral motion
+  is dropped, as for a unicycle base), omega = wrapped heading change times ``CONTROL_HZ``
+  (rad/s); row i is the command the env's ``velocity`` interface holds during tick i;
+* ``nav_aux_bbox=False`` / ``nav_aux_map=False``: the box / MAP dims are removed from the nav
+  vector (not zero-weighted): nav aux is ``[map_uv]``, ``[bbox]`` or empty;
+* ``manip_frame="base"``: ``act[i] = T_base_cam[t+1+i] * eef[t+1+i]`` (positions and rot6d
+  columns mapped into the robot base frame; needs ``T_base_cam``, else ``ValueError``). Like
+  the camera-frame targets, each row uses the frame of its own tick (the base is taken as
+  static over a chunk, as the manip contract has no base pose).
 
 Normalisation: per-dim q01/q99 (``NormStats``), ``y = 2 (x - q01) / (q99 - q01) - 1``, stored as
 JSON with the checkpoint.
@@ -54,7 +70,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .config import MANIP_ACT_DIM, NAV_ACT_DIM, UniWAMConfig
+from .config import MANIP_ACT_DIM, UniWAMConfig
 
 __all__ = [
     "Episode",
@@ -73,7 +89,12 @@ __all__ = [
     "compose_canvas",
     "obs_canvas",
     "se2_relative",
+    "nav_velocities",
+    "eef_change_frame",
+    "CONTROL_HZ",
 ]
+
+CONTROL_HZ = 15.0  # one control tick = one frame
 
 Episode = dict  # str -> np.ndarray | str
 
@@ -126,6 +147,9 @@ def validate_episode(ep: Episode) -> Episode:
             continue
         if ep[k].shape[0] != T:
             raise ValueError(f"{k} has {ep[k].shape[0]} rows but frames has {T}")
+    if "T_base_cam" in ep and np.shape(ep["T_base_cam"]) != (T, 4, 4):
+        raise ValueError(f"T_base_cam must have shape ({T}, 4, 4), got "
+                         f"{np.shape(ep['T_base_cam'])}")
     if not isinstance(ep.get("instruction", ""), str):
         raise ValueError("instruction must be a str")
     return ep
@@ -200,20 +224,77 @@ def _frame_idx(t: int, T: int, cfg: UniWAMConfig) -> tuple[np.ndarray, np.ndarra
     return np.minimum(idx, T - 1), lat_ok
 
 
-def window_targets(ep: Episode, t: int, H: int) -> tuple[np.ndarray, np.ndarray]:
-    """Raw (H, act+aux) targets and validity of the window starting at frame ``t``."""
+def nav_velocities(base_pose: np.ndarray, t: int, H: int,
+                   hz: float = CONTROL_HZ) -> tuple[np.ndarray, np.ndarray]:
+    """(v m/s, omega rad/s) of the H ticks after frame t -> ((H, 2) float32, (H,) valid).
+
+    Tick i goes from frame t+i to t+1+i: v is its forward displacement in the base frame at
+    t+i, omega its wrapped heading change, both times ``hz``. Ticks past the end are invalid.
+    """
+    p = np.asarray(base_pose, np.float64)
+    T = p.shape[0]
+    a = np.minimum(t + np.arange(H), T - 1)
+    b = np.minimum(t + 1 + np.arange(H), T - 1)
+    d = p[b, :2] - p[a, :2]
+    v = (np.cos(p[a, 2]) * d[:, 0] + np.sin(p[a, 2]) * d[:, 1]) * hz
+    w = ((p[b, 2] - p[a, 2] + np.pi) % (2 * np.pi) - np.pi) * hz
+    return np.stack([v, w], -1).astype(np.float32), t + 1 + np.arange(H) < T
+
+
+def eef_change_frame(eef: np.ndarray, T_new_old: np.ndarray) -> np.ndarray:
+    """(..., 20) EEF vectors [xyz, rot6d, gripper] x 2 arms expressed in frame "old" -> the same
+    poses in frame "new"; ``T_new_old`` (..., 4, 4) is the pose of "old" in "new" (e.g.
+    ``T_base_cam`` maps camera-frame vectors into the base frame). Grippers are unchanged."""
+    x = np.asarray(eef, np.float64)
+    T = np.asarray(T_new_old, np.float64)
+    R, p = T[..., :3, :3], T[..., :3, 3]
+    out = x.copy()
+    for arm in range(2):
+        o = 10 * arm
+        for a, b in ((o, o + 3), (o + 3, o + 6), (o + 6, o + 9)):
+            out[..., a:b] = np.einsum("...ij,...j->...i", R, x[..., a:b])
+        out[..., o: o + 3] += p
+    return out.astype(np.float32)
+
+
+def window_targets(ep: Episode, t: int, H: int,
+                   cfg=None) -> tuple[np.ndarray, np.ndarray]:
+    """Raw (H, act+aux) targets and validity of the window starting at frame ``t``.
+
+    ``cfg`` (``UniWAMConfig`` or ``ModelConfig``; None = defaults) selects the ablations of the
+    module docstring (velocity actions, removed nav aux dims, base-frame EEF targets).
+    """
+    m = getattr(cfg, "model", cfg)
+    nav_action = getattr(m, "nav_action", "pose")
     T = ep["frames"].shape[0]
     fut = t + 1 + np.arange(H)
     inside = fut < T
     f = np.minimum(fut, T - 1)
     if ep["stream"] == "nav":
-        act = se2_relative(ep["base_pose"][t].astype(np.float64), ep["base_pose"][f])  # (H, 3)
-        aux = np.concatenate([ep["bbox"][f], ep["map_uv"][f]], -1).astype(np.float32)  # (H, 6)
-        v_act = np.repeat(inside[:, None], NAV_ACT_DIM, 1)
-        v_aux = np.concatenate([np.repeat((ep["bbox_valid"][f] & inside)[:, None], 4, 1),
-                                np.repeat((ep["map_uv_valid"][f] & inside)[:, None], 2, 1)], 1)
+        if nav_action == "velocity":
+            act, ok = nav_velocities(ep["base_pose"], t, H)  # (H, 2)
+            v_act = np.repeat(ok[:, None], 2, 1)
+        else:
+            act = se2_relative(ep["base_pose"][t].astype(np.float64), ep["base_pose"][f])  # (H, 3)
+            v_act = np.repeat(inside[:, None], act.shape[1], 1)
+        aux, v_aux = [], []
+        if getattr(m, "nav_aux_bbox", True):
+            aux.append(ep["bbox"][f].astype(np.float32))  # (H, 4)
+            v_aux.append(np.repeat((ep["bbox_valid"][f] & inside)[:, None], 4, 1))
+        if getattr(m, "nav_aux_map", True):
+            aux.append(ep["map_uv"][f].astype(np.float32))  # (H, 2)
+            v_aux.append(np.repeat((ep["map_uv_valid"][f] & inside)[:, None], 2, 1))
+        aux = np.concatenate(aux, -1) if aux else np.zeros((H, 0), np.float32)
+        v_aux = np.concatenate(v_aux, -1) if v_aux else np.zeros((H, 0), bool)
     else:
         act = ep["eef"][f].astype(np.float32)  # (H, 20)
+        if getattr(m, "manip_frame", "camera") == "base":
+            if "T_base_cam" not in ep:
+                raise ValueError(
+                    "manip_frame='base' (variant eef_base) needs the manip episode key "
+                    "'T_base_cam' float32 (T, 4, 4), the main camera pose in the robot base "
+                    "frame; this episode has none (re-export the demos with it)")
+            act = eef_change_frame(act, np.asarray(ep["T_base_cam"])[f])
         arm = np.asarray(ep["arm_mask"], bool)
         v_act = inside[:, None] & np.repeat(arm, MANIP_ACT_DIM // 2)[None]
         code = np.asarray(ep["track_vis"])[f].astype(np.int64)  # (H, 2)
@@ -232,7 +313,7 @@ def make_window(ep: Episode, t: int, cfg: UniWAMConfig) -> Window:
     if not 0 <= t < T:
         raise ValueError(f"window start {t} outside episode of length {T}")
     fi, lat_ok = _frame_idx(t, T, cfg)
-    tgt, val = window_targets(ep, t, cfg.model.horizon)
+    tgt, val = window_targets(ep, t, cfg.model.horizon, cfg)
     return Window(ep["stream"], ep["frames"][fi], lat_ok, tgt, val,
                   np.asarray(ep["state"][t], np.float32), str(ep.get("instruction", "")))
 
@@ -283,8 +364,9 @@ def _pad_state(s: np.ndarray, dim: int) -> np.ndarray:
 
 def compute_norm_stats(sources: Sequence[EpisodeSource], cfg: UniWAMConfig,
                        max_windows: int = 4000, seed: int = 0) -> NormStats:
-    from .model import STREAM_DIMS
+    from .model import action_layout
 
+    lay = action_layout(cfg)
     rng = np.random.default_rng(seed)
     vals: dict[str, list] = {"nav": [], "manip": [], "state": []}
     masks: dict[str, list] = {"nav": [], "manip": []}
@@ -295,13 +377,13 @@ def compute_norm_stats(sources: Sequence[EpisodeSource], cfg: UniWAMConfig,
             T = ep["frames"].shape[0]
             starts = rng.permutation(T - 1)[: max(1, max_windows // max(1, len(src)))]
             for t in starts:
-                tgt, val = window_targets(ep, int(t), H)
+                tgt, val = window_targets(ep, int(t), H, cfg)
                 vals[ep["stream"]].append(tgt)
                 masks[ep["stream"]].append(val)
                 vals["state"].append(_pad_state(ep["state"][t], cfg.model.state_dim)[None])
     q01, q99 = {}, {}
     for s in ("nav", "manip"):
-        d = STREAM_DIMS[s]
+        d = lay.dim(s)
         lo, hi = -np.ones(d, np.float32), np.ones(d, np.float32)
         if vals[s]:
             x = np.concatenate(vals[s]).reshape(-1, d)
@@ -331,8 +413,9 @@ def collate(windows: Sequence[Window], cfg: UniWAMConfig, stats: NormStats) -> d
     (B, Lf) bool; ``instruction`` list[str]; ``state`` (B, S); ``state_valid`` (B,);
     ``target_<s>`` (B_s, H, dim_s) normalised; ``valid_<s>`` (B_s, H, dim_s) bool.
     """
-    from .model import STREAM_DIMS, pack_order
+    from .model import action_layout, pack_order
 
+    lay = action_layout(cfg)
     by = {s: [w for w in windows if w.stream == s] for s in pack_order()}
     rows = by["manip"] + by["nav"]
     if not rows:
@@ -353,15 +436,16 @@ def collate(windows: Sequence[Window], cfg: UniWAMConfig, stats: NormStats) -> d
                                                   .astype(np.float32))
             out[f"valid_{s}"] = torch.from_numpy(val)
         else:
-            out[f"target_{s}"] = torch.zeros(0, H, STREAM_DIMS[s])
-            out[f"valid_{s}"] = torch.zeros(0, H, STREAM_DIMS[s], dtype=torch.bool)
+            out[f"target_{s}"] = torch.zeros(0, H, lay.dim(s))
+            out[f"valid_{s}"] = torch.zeros(0, H, lay.dim(s), dtype=torch.bool)
     return out
 
 
 def fake_batch(cfg: UniWAMConfig, b_nav: int = 2, b_manip: int = 2, seed: int = 0) -> dict:
     """Random batch in the ``collate`` format (random pixels and targets, everything valid)."""
-    from .model import STREAM_DIMS
+    from .model import action_layout
 
+    lay = action_layout(cfg)
     g = torch.Generator().manual_seed(seed)
     h, w = cfg.tokenizer.canvas_hw
     B, H = b_nav + b_manip, cfg.model.horizon
@@ -375,8 +459,8 @@ def fake_batch(cfg: UniWAMConfig, b_nav: int = 2, b_manip: int = 2, seed: int = 
     out["state"] = torch.randn(B, cfg.model.state_dim, generator=g)
     out["state_valid"] = torch.ones(B, dtype=torch.bool)
     for s, n in (("manip", b_manip), ("nav", b_nav)):
-        out[f"target_{s}"] = torch.randn(n, H, STREAM_DIMS[s], generator=g).clamp(-1, 1)
-        out[f"valid_{s}"] = torch.ones(n, H, STREAM_DIMS[s], dtype=torch.bool)
+        out[f"target_{s}"] = torch.randn(n, H, lay.dim(s), generator=g).clamp(-1, 1)
+        out[f"valid_{s}"] = torch.ones(n, H, lay.dim(s), dtype=torch.bool)
     return out
 
 
@@ -544,7 +628,23 @@ def _manip_episode(rng: np.random.Generator, T: int, hw: tuple[int, int]) -> Epi
         "stream": "manip", "frames": np.stack(frames), "eef": eef, "arm_mask": arm_mask,
         "tracks": np.asarray(tracks, np.float32), "track_vis": np.asarray(vis, np.uint8),
         "state": state, "instruction": f"touch the {name} disc", "active": np.asarray(active),
+        "T_base_cam": np.repeat(_SYNTH_T_BASE_CAM[None], T, 0),
     }
+
+
+def _synthetic_T_base_cam() -> np.ndarray:
+    """A fixed head camera 1.2 m above the base origin, 0.1 m forward, pitched 30 deg down
+    (base: x forward, y left, z up; camera: OpenCV x right, y down, z forward)."""
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    z = np.array([c, 0.0, -s])  # optical axis
+    x = np.array([0.0, -1.0, 0.0])  # image right = base right
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
+    T[:3, 3] = [0.1, 0.0, 1.2]
+    return T.astype(np.float32)
+
+
+_SYNTH_T_BASE_CAM = _synthetic_T_base_cam()
 
 
 def synthetic_episodes(n_nav: int = 4, n_manip: int = 4, T: int = 48, seed: int = 0,

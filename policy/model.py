@@ -13,6 +13,28 @@ the noisy actions sigma_a (shared by the action and auxiliary dims of a vector).
 Because current-frame and learnable tokens read neither future video nor actions, and are
 clean, their per-layer keys/values are identical at every denoising step; :meth:`UniWAM.prefill`
 computes them once and :meth:`UniWAM.action_step` runs only the action tokens against that cache.
+
+Architecture variants (``ModelConfig.arch``; report: Comparison of Unified Architectures). All
+share the video DiT, its per-stream learnable video tokens, the data and the auxiliary targets;
+they differ in the action side only:
+
+- ``"mixed"`` (d, UniWAM): one action DiT; per-stream action encoder, head and learnable action
+  tokens; a row holds one stream's H action tokens.
+- ``"unified"`` (a, pi0.5 / GR00T / FastWAM-like): one token per horizon step carries the
+  concatenated [nav act | nav aux | manip act | manip aux] vector; one encoder, one head, one
+  learnable action bank, one action DiT. The dims of the stream a row does not supervise are
+  noised like the rest and masked out of the loss.
+- ``"separate"`` (b): two action DiTs, one per stream (separate weights in every action layer,
+  and separate action time embedding, positions and output modulation), sharing the video DiT.
+- ``"concat"`` (c): both streams' action sequences in one row, ``[T_action^s | nav a_1..a_H |
+  manip a_1..a_H]``, with per-stream encoders and heads and one action DiT; the two sequences
+  attend to each other, causally in the horizon step (a token of step j reads both streams'
+  tokens of steps <= j). A row still has the canvas of one stream; the other stream's tokens are
+  noised placeholders masked out of the loss when the window has no targets for it.
+
+For ``"unified"`` and ``"concat"`` a row's action vector is the joint one of both streams
+(:class:`ActionLayout`, ``joint=True``); the objective and the policy put a stream's vector into
+it and take it back out with :meth:`ActionLayout.to_row` / :meth:`ActionLayout.from_row`.
 """
 
 from __future__ import annotations
@@ -20,6 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -34,10 +57,75 @@ from .config import (
 )
 from .text import TextEncoder
 
-__all__ = ["UniWAM", "build_mask", "TokenType", "STREAM_DIMS", "KVCache", "pack_order"]
+__all__ = ["UniWAM", "build_mask", "TokenType", "STREAM_DIMS", "KVCache", "pack_order",
+           "ActionLayout", "action_layout"]
 
+# Widths of the default configuration (``action_layout(cfg)`` gives those of any config).
 STREAM_DIMS = {"nav": NAV_ACT_DIM + NAV_AUX_DIM, "manip": MANIP_ACT_DIM + MANIP_AUX_DIM}
 ACT_DIMS = {"nav": NAV_ACT_DIM, "manip": MANIP_ACT_DIM}
+
+
+@dataclass(frozen=True)
+class ActionLayout:
+    """Per-stream action vector ``[act | aux]`` of a config and the layout of a row's vector.
+
+    ``aux_parts[s]`` lists the auxiliary groups in order as ``(name, width)``. With ``joint``
+    (arch "unified" / "concat") every row carries ``[nav vector | manip vector]``.
+    """
+
+    act: dict
+    aux_parts: dict
+    joint: bool = False
+
+    def aux(self, s: str) -> int:
+        return sum(w for _, w in self.aux_parts[s])
+
+    def dim(self, s: str) -> int:
+        return self.act[s] + self.aux(s)
+
+    def row_dim(self, s: str) -> int:
+        return sum(self.dim(g) for g in STREAMS) if self.joint else self.dim(s)
+
+    def offset(self, row: str, s: str) -> int | None:
+        """Where stream ``s``'s vector starts in a row of stream ``row`` (None: not there)."""
+        if not self.joint:
+            return 0 if row == s else None
+        return 0 if s == STREAMS[0] else self.dim(STREAMS[0])
+
+    def to_row(self, s: str, x):
+        """(..., dim_s) stream vector (tensor or array) -> (..., row_dim_s), zeros elsewhere."""
+        if not self.joint:
+            return x
+        o, d = self.offset(s, s), self.dim(s)
+        shape = (*x.shape[:-1], self.row_dim(s))
+        if isinstance(x, torch.Tensor):
+            out = x.new_zeros(shape)
+        else:
+            out = np.zeros(shape, x.dtype)
+        out[..., o: o + d] = x
+        return out
+
+    def from_row(self, s: str, y):
+        """(..., row_dim_s) -> the (..., dim_s) vector of stream ``s``."""
+        if not self.joint:
+            return y
+        o = self.offset(s, s)
+        return y[..., o: o + self.dim(s)]
+
+
+def action_layout(cfg) -> ActionLayout:
+    """The :class:`ActionLayout` of a ``UniWAMConfig`` or ``ModelConfig``."""
+    m = getattr(cfg, "model", cfg)
+    nav_aux = []
+    if m.nav_aux_bbox:
+        nav_aux.append(("bbox", 4))
+    if m.nav_aux_map:
+        nav_aux.append(("map_uv", 2))
+    return ActionLayout(
+        act={"nav": 2 if m.nav_action == "velocity" else NAV_ACT_DIM, "manip": MANIP_ACT_DIM},
+        aux_parts={"nav": tuple(nav_aux), "manip": (("tracks", 4), ("vis", 2))},
+        joint=m.arch in ("unified", "concat"),
+    )
 
 
 def pack_order() -> tuple[str, str]:
@@ -160,13 +248,52 @@ class KVCache:
 
 
 class MoTLayer(nn.Module):
+    """One mixture-of-transformers layer: the video expert and the action expert (arch
+    "separate": one action expert per stream, ``action["nav"]`` / ``action["manip"]``)."""
+
     def __init__(self, cfg: UniWAMConfig):
         super().__init__()
         m = cfg.model
         ctx = m.text_dim
         self.video = _Expert(m.video_dim, m.video_ffn, m.heads, m.head_dim, ctx, True, m.qk_norm)
-        self.action = _Expert(m.action_dim, m.action_ffn, m.heads, m.head_dim, ctx,
-                              m.action_cross_attn, m.qk_norm)
+
+        def action_expert():
+            return _Expert(m.action_dim, m.action_ffn, m.heads, m.head_dim, ctx,
+                           m.action_cross_attn, m.qk_norm)
+
+        if m.arch == "separate":
+            self.action = nn.ModuleDict({s: action_expert() for s in STREAMS})
+        else:
+            self.action = action_expert()
+
+    def action_groups(self, rows: dict | None) -> list:
+        """[(expert, row range or None = all rows)] for the action tokens of a packed batch."""
+        if not isinstance(self.action, nn.ModuleDict):
+            return [(self.action, None)]
+        if rows is None:
+            raise ValueError("arch 'separate' needs the per-stream row counts (rows=counts)")
+        out, off = [], 0
+        for s in pack_order():
+            n = rows.get(s, 0)
+            if n:
+                out.append((self.action[s], slice(off, off + n)))
+            off += n
+        return out
+
+    @property
+    def action_cross(self) -> bool:
+        ex = self.action
+        return next(iter(ex.values())).cross if isinstance(ex, nn.ModuleDict) else ex.cross
+
+    def action_ctx_kv(self, ctx: torch.Tensor, rows: dict | None = None):
+        """Cross-attention keys/values of the action expert(s) for the context, or None."""
+        if not self.action_cross:
+            return None
+        groups = self.action_groups(rows)
+        if len(groups) == 1 and groups[0][1] is None:
+            return groups[0][0].ctx_kv(ctx)
+        kv = [ex.ctx_kv(ctx[sl]) for ex, sl in groups]
+        return torch.cat([k for k, _ in kv], 0), torch.cat([v for _, v in kv], 0)
 
     @staticmethod
     def _pre(ex: _Expert, x: torch.Tensor, mod: torch.Tensor):
@@ -187,40 +314,60 @@ class MoTLayer(nn.Module):
         x = x + g2 * ex.ffn(ex.norm2(x) * (1 + sc2) + sh2)
         return x
 
-    def forward(self, xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, past=None, ctx_a_kv=None):
+    def forward(self, xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, past=None, ctx_a_kv=None,
+                rows=None):
         """Joint step. xv (B, Nv, Dv) or None, xa (B, Na, Da) or None.
 
         ``past`` = (k, v) (B, h, Np, hd) of already-computed context tokens placed *before* the
-        keys of this call. Returns (xv, xa, k_all, v_all).
+        keys of this call. ``rows`` = {stream: B_s} routes action rows to their expert (arch
+        "separate" only). Returns (xv, xa, k_all, v_all).
         """
-        qs, ks, vs, parts, mods = [], [], [], [], []
+        qs, ks, vs, parts = [], [], [], []
         if past is not None:
             ks.append(past[0])
             vs.append(past[1])
-        for name, ex, x, mod in (("v", self.video, xv, mod_v), ("a", self.action, xa, mod_a)):
-            if x is None:
-                continue
-            h, md = self._pre(ex, x, mod)
-            q, k, v = ex.qkv_heads(h)  # (B, h, N, hd)
-            qs.append(q)
-            ks.append(k)
-            vs.append(v)
-            parts.append((name, ex, x, x.shape[1]))
-            mods.append(md)
+        todo = []
+        if xv is not None:
+            todo.append(("v", xv, mod_v, [(self.video, None)]))
+        if xa is not None:
+            todo.append(("a", xa, mod_a, self.action_groups(rows)))
+        for name, x, mod, groups in todo:
+            gq, gk, gv, gm = [], [], [], []
+            for ex, sl in groups:
+                xs, ms = (x, mod) if sl is None else (x[sl], mod[sl])
+                h, md = self._pre(ex, xs, mod=ms)
+                q, k, v = ex.qkv_heads(h)  # (B, h, N, hd)
+                gq.append(q)
+                gk.append(k)
+                gv.append(v)
+                gm.append(md)
+            qs.append(gq[0] if len(gq) == 1 else torch.cat(gq, 0))
+            ks.append(gk[0] if len(gk) == 1 else torch.cat(gk, 0))
+            vs.append(gv[0] if len(gv) == 1 else torch.cat(gv, 0))
+            parts.append((name, x, x.shape[1], groups, gm))
         q = torch.cat(qs, 2) if len(qs) > 1 else qs[0]  # (B, h, Nq, hd)
         k = torch.cat(ks, 2) if len(ks) > 1 else ks[0]  # (B, h, Nk, hd)
         v = torch.cat(vs, 2) if len(vs) > 1 else vs[0]
         o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, h, Nq, hd)
         out = {"v": None, "a": None}
         off = 0
-        for (name, ex, x, n), md in zip(parts, mods, strict=True):
-            if name == "v":
-                ck, cv = ex.ctx_kv(ctx)
-            elif ex.cross:
-                ck, cv = ctx_a_kv if ctx_a_kv is not None else ex.ctx_kv(ctx)
-            else:
-                ck = cv = None
-            out[name] = self._post(ex, x, o[:, :, off: off + n], md, ck, cv, ctx_mask)
+        for name, x, n, groups, gm in parts:
+            res = []
+            for (ex, sl), md in zip(groups, gm, strict=True):
+                rs = slice(None) if sl is None else sl
+                if name == "v":
+                    ck, cv = ex.ctx_kv(ctx)
+                elif ex.cross:
+                    if ctx_a_kv is not None:
+                        ck, cv = ctx_a_kv if sl is None else (ctx_a_kv[0][sl], ctx_a_kv[1][sl])
+                    else:
+                        ck, cv = ex.ctx_kv(ctx if sl is None else ctx[sl])
+                else:
+                    ck = cv = None
+                xs = x if sl is None else x[sl]
+                cm = ctx_mask if sl is None else ctx_mask[sl]
+                res.append(self._post(ex, xs, o[rs, :, off: off + n], md, ck, cv, cm))
+            out[name] = res[0] if len(res) == 1 else torch.cat(res, 0)
             off += n
         return out["v"], out["a"], k, v
 
@@ -231,6 +378,9 @@ class UniWAM(nn.Module):
         self.cfg = cfg
         m, t = cfg.model, cfg.tokenizer
         C, p = t.latent_channels, m.patch
+        self.arch = m.arch
+        self.layout = action_layout(cfg)
+        lay = self.layout
         self.patch_dim = C * p * p
         self.n_tok = cfg.tokens_per_latent
         self.n_lat = t.n_latents
@@ -242,21 +392,36 @@ class UniWAM(nn.Module):
         self.video_out_norm = nn.LayerNorm(m.video_dim, elementwise_affine=False, eps=1e-6)
         self.video_out_mod = nn.Parameter(torch.randn(2, m.video_dim) / m.video_dim**0.5)
         self.video_out = nn.Linear(m.video_dim, self.patch_dim)
-        # --- action DiT I/O, stream-specific encoders / heads
-        self.action_enc = nn.ModuleDict({s: nn.Linear(STREAM_DIMS[s], m.action_dim)
-                                         for s in STREAMS})
-        self.action_head = nn.ModuleDict({s: nn.Linear(m.action_dim, STREAM_DIMS[s])
-                                          for s in STREAMS})
-        self.action_pos = nn.Parameter(torch.randn(m.horizon, m.action_dim) * 0.02)
-        self.action_time = _TimeMod(m.time_freq_dim, m.action_dim)
+        # --- action DiT I/O: stream-specific linear encoders / heads (arch "unified": one of
+        # each over the joint vector)
+        io = ({"unified": lay.row_dim("nav")} if self.arch == "unified"
+              else {s: lay.dim(s) for s in STREAMS})
+        self.action_enc = nn.ModuleDict({k: nn.Linear(d, m.action_dim) for k, d in io.items()})
+        self.action_head = nn.ModuleDict({k: nn.Linear(m.action_dim, d) for k, d in io.items()})
+        sep = self.arch == "separate"  # one action DiT per stream: its own time MLP, positions,
+        # output modulation (below) and layer experts (MoTLayer)
+
+        def pos():
+            return nn.Parameter(torch.randn(m.horizon, m.action_dim) * 0.02)
+
+        def time_mod():
+            return _TimeMod(m.time_freq_dim, m.action_dim)
+
+        def out_mod():
+            return nn.Parameter(torch.randn(2, m.action_dim) / m.action_dim**0.5)
+
+        self.action_pos = nn.ParameterDict({s: pos() for s in STREAMS}) if sep else pos()
+        self.action_time = nn.ModuleDict({s: time_mod() for s in STREAMS}) if sep else time_mod()
         self.action_out_norm = nn.LayerNorm(m.action_dim, elementwise_affine=False, eps=1e-6)
-        self.action_out_mod = nn.Parameter(torch.randn(2, m.action_dim) / m.action_dim**0.5)
-        # --- four learnable token banks
+        self.action_out_mod = (nn.ParameterDict({s: out_mod() for s in STREAMS}) if sep
+                               else out_mod())
+        # --- four learnable token banks (arch "unified": one action bank, nothing to tell apart)
         n = m.n_learnable
         self.learn_video = nn.ParameterDict(
             {s: nn.Parameter(torch.randn(n, m.video_dim) * 0.02) for s in STREAMS})
+        banks = ("unified",) if self.arch == "unified" else STREAMS
         self.learn_action = nn.ParameterDict(
-            {s: nn.Parameter(torch.randn(n, m.action_dim) * 0.02) for s in STREAMS})
+            {s: nn.Parameter(torch.randn(n, m.action_dim) * 0.02) for s in banks})
         # --- conditioning: text by cross-attention, state as one context token
         self.text = TextEncoder(m.text_encoder, m.text_vocab, m.text_len, m.text_dim)
         self.state_in = nn.Linear(m.state_dim, m.text_dim)
@@ -269,8 +434,8 @@ class UniWAM(nn.Module):
                 nn.init.xavier_uniform_(mod.weight)
                 if mod.bias is not None:
                     nn.init.zeros_(mod.bias)
-        for s in STREAMS:  # small output heads: start near zero velocity
-            nn.init.normal_(self.action_head[s].weight, std=1e-3)
+        for k in self.action_head:  # small output heads: start near zero velocity
+            nn.init.normal_(self.action_head[k].weight, std=1e-3)
         nn.init.normal_(self.video_out.weight, std=1e-3)
 
     # --- helpers --------------------------------------------------------------------------
@@ -305,24 +470,77 @@ class UniWAM(nn.Module):
         mask = torch.cat([text_mask, state_valid[:, None].bool()], 1)  # (B, Lt+1)
         return ctx, mask[:, None, None]
 
-    def _learn(self, bank: nn.ParameterDict, counts: dict[str, int]) -> torch.Tensor:
-        rows = [bank[s].expand(counts[s], -1, -1) for s in pack_order() if counts.get(s, 0)]
-        return torch.cat(rows, 0)  # (B, n_learn, D)
-
-    def _encode_actions(self, actions: dict[str, torch.Tensor], counts) -> torch.Tensor:
-        rows = [self.action_enc[s](actions[s].to(self.action_pos.dtype))
-                for s in pack_order() if counts.get(s, 0)]
-        return torch.cat(rows, 0) + self.action_pos[: rows[0].shape[1]]  # (B, H, Da)
-
-    def _decode_actions(self, xa: torch.Tensor, emb: torch.Tensor, counts) -> dict:
-        sh, sc = (self.action_out_mod[None, None] + emb[:, :, None]).unbind(2)
-        h = self.action_out_norm(xa) * (1 + sc) + sh  # (B, H, Da)
-        out, off = {}, 0
+    @staticmethod
+    def _row_groups(counts) -> list[tuple[str, slice]]:
+        out, off = [], 0
         for s in pack_order():
             n = counts.get(s, 0)
             if n:
-                out[s] = self.action_head[s](h[off: off + n])  # (B_s, H, dim_s)
+                out.append((s, slice(off, off + n)))
             off += n
+        return out
+
+    def _learn(self, bank: nn.ParameterDict, counts: dict[str, int]) -> torch.Tensor:
+        rows = [bank[s if s in bank else "unified"].expand(counts[s], -1, -1)
+                for s in pack_order() if counts.get(s, 0)]
+        return torch.cat(rows, 0)  # (B, n_learn, D)
+
+    def _tok_sigma(self, act_sigma: torch.Tensor) -> torch.Tensor:
+        """(B, H) per-step action sigma -> (B, Na) per action token."""
+        return torch.cat([act_sigma, act_sigma], 1) if self.arch == "concat" else act_sigma
+
+    def _act_index(self, H: int) -> list[int]:
+        """Horizon step of every action token of a row (arch "concat": nav steps, manip steps)."""
+        idx = list(range(H))
+        return idx + idx if self.arch == "concat" else idx
+
+    def _action_time(self, sigma: torch.Tensor, counts) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.arch != "separate":
+            return self.action_time(sigma)
+        parts = [self.action_time[s](sigma[sl]) for s, sl in self._row_groups(counts)]
+        return torch.cat([e for e, _ in parts], 0), torch.cat([m for _, m in parts], 0)
+
+    def _encode_actions(self, actions: dict[str, torch.Tensor], counts) -> torch.Tensor:
+        """{stream: (B_s, H, row_dim_s)} -> (B, Na, Da) action tokens (Na = H, or 2H concat)."""
+        enc = self.action_enc
+        dt = next(iter(enc.values())).weight.dtype
+        if self.arch == "mixed":
+            rows = [enc[s](actions[s].to(dt)) for s in pack_order() if counts.get(s, 0)]
+            return torch.cat(rows, 0) + self.action_pos[: rows[0].shape[1]]  # (B, H, Da)
+        rows = []
+        for s, _ in self._row_groups(counts):
+            x = actions[s].to(dt)
+            H = x.shape[1]
+            if self.arch == "unified":
+                rows.append(enc["unified"](x) + self.action_pos[:H])
+            elif self.arch == "separate":
+                rows.append(enc[s](x) + self.action_pos[s][:H])
+            else:  # concat: [nav a_1..a_H | manip a_1..a_H], both at their step's position
+                o = self.layout.dim("nav")
+                rows.append(torch.cat([enc["nav"](x[..., :o]) + self.action_pos[:H],
+                                       enc["manip"](x[..., o:]) + self.action_pos[:H]], 1))
+        return torch.cat(rows, 0)
+
+    def _decode_actions(self, xa: torch.Tensor, emb: torch.Tensor, counts) -> dict:
+        if self.arch == "separate":
+            hs = []
+            for s, sl in self._row_groups(counts):
+                sh, sc = (self.action_out_mod[s][None, None] + emb[sl][:, :, None]).unbind(2)
+                hs.append(self.action_out_norm(xa[sl]) * (1 + sc) + sh)
+            h = torch.cat(hs, 0)
+        else:
+            sh, sc = (self.action_out_mod[None, None] + emb[:, :, None]).unbind(2)
+            h = self.action_out_norm(xa) * (1 + sc) + sh  # (B, Na, Da)
+        out = {}
+        for s, sl in self._row_groups(counts):
+            if self.arch == "unified":
+                out[s] = self.action_head["unified"](h[sl])  # (B_s, H, row_dim)
+            elif self.arch == "concat":
+                H = h.shape[1] // 2
+                out[s] = torch.cat([self.action_head["nav"](h[sl, :H]),
+                                    self.action_head["manip"](h[sl, H:])], -1)
+            else:
+                out[s] = self.action_head[s](h[sl])  # (B_s, H, dim_s)
         return out
 
     def _mask(self, key: tuple, dev: torch.device) -> torch.Tensor:
@@ -340,9 +558,10 @@ class UniWAM(nn.Module):
                 m = build_mask(ty, ix, ty, ix, causal)
             else:  # action tokens against the cached context (all readable) + themselves
                 Nc, H = key[1], key[2]
-                idx = torch.arange(H)
-                own = (idx[:, None] >= idx[None, :]) if causal else torch.ones(H, H, dtype=bool)
-                m = torch.cat([torch.ones(H, Nc, dtype=torch.bool), own], 1)
+                idx = torch.tensor(self._act_index(H))
+                Na = len(idx)
+                own = (idx[:, None] >= idx[None, :]) if causal else torch.ones(Na, Na, dtype=bool)
+                m = torch.cat([torch.ones(Na, Nc, dtype=torch.bool), own], 1)
             cache[full_key] = m.to(dev)
         return cache[full_key]
 
@@ -357,17 +576,22 @@ class UniWAM(nn.Module):
         if with_cur_learn:
             ty += [T.TA] * n
             ix += [0] * n
-        ty += [T.ACT] * H
-        ix += list(range(H))
+        act = self._act_index(H)
+        ty += [T.ACT] * len(act)
+        ix += act
         return torch.tensor(ty), torch.tensor(ix)
+
+    def _rows(self, counts):
+        """What MoTLayer needs to route action rows (arch "separate" only)."""
+        return counts if self.arch == "separate" else None
 
     # --- full (uncached) forward: training and reference inference ---------------------------
     def forward(
         self,
         counts: dict[str, int],
         lat_cur: torch.Tensor,  # (B, C, 1, h, w) clean current latent
-        actions: dict[str, torch.Tensor],  # stream -> (B_s, H, dim_s) noisy (prefix clean)
-        act_sigma: torch.Tensor,  # (B, H) per-token action sigma (0 on a clean prefix)
+        actions: dict[str, torch.Tensor],  # stream -> (B_s, H, row_dim_s) noisy (prefix clean)
+        act_sigma: torch.Tensor,  # (B, H) per-step action sigma (0 on a clean prefix)
         text_ids: torch.Tensor,  # (B, Lt)
         text_mask: torch.Tensor,  # (B, Lt)
         state: torch.Tensor,  # (B, state_dim)
@@ -375,7 +599,7 @@ class UniWAM(nn.Module):
         lat_fut: torch.Tensor | None = None,  # (B, C, Lf, h, w) noisy future latents
         sigma_v: torch.Tensor | None = None,  # (B,)
     ) -> tuple[torch.Tensor | None, dict[str, torch.Tensor]]:
-        """-> (video velocity (B, C, Lf, h, w) or None, {stream: velocity (B_s, H, dim_s)})."""
+        """-> (video velocity (B, C, Lf, h, w) or None, {stream: velocity (B_s, H, row_dim_s)})."""
         B = lat_cur.shape[0]
         dev = lat_cur.device
         n = self.cfg.model.n_learnable
@@ -389,15 +613,16 @@ class UniWAM(nn.Module):
             sv.append(sigma_v[:, None].expand(B, n_fut * self.n_tok))
         xv = torch.cat(xv, 1)  # (B, Nv, Dv)
         sv = torch.cat(sv, 1)  # (B, Nv)
-        xa_act = self._encode_actions(actions, counts)  # (B, H, Da)
-        H = xa_act.shape[1]
-        xa = torch.cat([self._learn(self.learn_action, counts), xa_act], 1)  # (B, n+H, Da)
-        sa = torch.cat([torch.zeros(B, n, device=dev), act_sigma], 1)  # (B, n+H)
+        xa_act = self._encode_actions(actions, counts)  # (B, Na, Da)
+        H = act_sigma.shape[1]
+        xa = torch.cat([self._learn(self.learn_action, counts), xa_act], 1)  # (B, n+Na, Da)
+        sa = torch.cat([torch.zeros(B, n, device=dev), self._tok_sigma(act_sigma)], 1)
         _, mod_v = self.video_time(sv)
-        emb_a, mod_a = self.action_time(sa)
+        emb_a, mod_a = self._action_time(sa, counts)
         mask = self._mask(("full", n_fut, H), dev)
+        rows = self._rows(counts)
         for layer in self.layers:
-            xv, xa, _, _ = layer(xv, xa, mod_v, mod_a, ctx, ctx_mask, mask)
+            xv, xa, _, _ = layer(xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, rows=rows)
         vel = self._decode_actions(xa[:, n:], emb_a[:, n:], counts)
         vid = None
         if lat_fut is not None:
@@ -418,37 +643,41 @@ class UniWAM(nn.Module):
         xv = torch.cat([self._embed_video(lat_cur, 0), self._learn(self.learn_video, counts)], 1)
         xa = self._learn(self.learn_action, counts) if n else None  # (B, n, Da)
         _, mod_v = self.video_time(torch.zeros(B, xv.shape[1], device=dev))
-        mod_a = self.action_time(torch.zeros(B, n, device=dev))[1] if n else None
+        mod_a = self._action_time(torch.zeros(B, n, device=dev), counts)[1] if n else None
         mask = self._mask(("prefill",), dev)
+        rows = self._rows(counts)
         ks, vs, cks, cvs = [], [], [], []
         for layer in self.layers:
-            ex = layer.action
-            cka = ex.ctx_kv(ctx) if ex.cross else (None, None)
-            xv, xa, k, v = layer(xv, xa, mod_v, mod_a, ctx, ctx_mask, mask,
-                                 ctx_a_kv=cka if ex.cross else None)
+            cka = layer.action_ctx_kv(ctx, rows)
+            xv, xa, k, v = layer(xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, ctx_a_kv=cka,
+                                 rows=rows)
             ks.append(k)
             vs.append(v)
-            cks.append(cka[0])
-            cvs.append(cka[1])
+            cks.append(None if cka is None else cka[0])
+            cvs.append(None if cka is None else cka[1])
         return KVCache(ks, vs, cks, cvs, ctx_mask, dict(counts))
 
     def action_step(self, cache: KVCache, actions: dict[str, torch.Tensor],
                     act_sigma: torch.Tensor) -> dict[str, torch.Tensor]:
         """One denoiser evaluation of the action tokens against the cached context."""
         counts = cache.counts
-        xa = self._encode_actions(actions, counts)  # (B, H, Da)
-        H = xa.shape[1]
-        emb_a, mod_a = self.action_time(act_sigma)  # (B, H, Da), (B, H, 6, Da)
+        xa = self._encode_actions(actions, counts)  # (B, Na, Da)
+        H = act_sigma.shape[1]
+        emb_a, mod_a = self._action_time(self._tok_sigma(act_sigma), counts)  # (B, Na, ...)
         mask = self._mask(("step", cache.k[0].shape[2], H), xa.device)
+        rows = self._rows(counts)
         for i, layer in enumerate(self.layers):
-            ckv = (cache.ck[i], cache.cv[i]) if layer.action.cross else None
+            ckv = (cache.ck[i], cache.cv[i]) if cache.ck[i] is not None else None
             _, xa, _, _ = layer(None, xa, None, mod_a, None, cache.ctx_mask, mask,
-                                past=(cache.k[i], cache.v[i]), ctx_a_kv=ckv)
+                                past=(cache.k[i], cache.v[i]), ctx_a_kv=ckv, rows=rows)
         return self._decode_actions(xa, emb_a, counts)
 
     def param_counts(self) -> dict[str, int]:
+        """Parameter counts: total, video expert layers, action expert layers (all action DiTs),
+        ``action_dits`` (how many action DiTs), ``other`` (I/O, embeddings, text, tokens)."""
         tot = sum(p.numel() for p in self.parameters())
         vid = sum(p.numel() for layer in self.layers for p in layer.video.parameters())
         act = sum(p.numel() for layer in self.layers for p in layer.action.parameters())
+        n_dits = len(self.layers[0].action) if self.arch == "separate" else 1
         return {"total": tot, "video_expert": vid, "action_expert": act,
-                "other": tot - vid - act}
+                "other": tot - vid - act, "action_dits": n_dits}

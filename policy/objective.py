@@ -1,17 +1,27 @@
-"""The training objective (report eq. uniwam-objective) on a collated batch."""
+"""The training objective (report eq. uniwam-objective) on a collated batch.
+
+The batch holds each stream's targets in its own layout (``target_<s>`` (B_s, H, dim_s), see
+``uniwam_policy.data.collate``). For the joint-row architectures ("unified", "concat") a row's
+vector is the joint ``[nav | manip]`` one: the stream's targets go into its slice, the other
+stream's dims are zero targets that are noised like the rest and masked out of the loss (a row
+of one stream supervises only that stream). Each group loss ``<s>_act`` / ``<s>_aux`` reads the
+dims of stream s in every row that carries them; rows without valid supervision do not count.
+Ablations that remove auxiliary dims (``nav_aux_bbox`` / ``nav_aux_map`` False) change the
+width of ``<s>_aux``; with no nav aux dim left ``nav_aux`` is exactly 0.
+"""
 
 from __future__ import annotations
 
 import torch
 
-from .config import MANIP_ACT_DIM, NAV_ACT_DIM, UniWAMConfig
+from .config import MANIP_ACT_DIM, NAV_ACT_DIM, STREAMS, UniWAMConfig
 from .flow import group_loss, sample_prefix_len, sample_sigma
 from .model import UniWAM, pack_order
 from .tokenizer import frames_to_float
 
 __all__ = ["training_losses", "encode_batch_video", "ACT_SPLIT"]
 
-ACT_SPLIT = {"nav": NAV_ACT_DIM, "manip": MANIP_ACT_DIM}
+ACT_SPLIT = {"nav": NAV_ACT_DIM, "manip": MANIP_ACT_DIM}  # default config (see model.layout)
 
 
 @torch.no_grad()
@@ -46,17 +56,19 @@ def training_losses(
     pos = torch.arange(H, device=device)
     is_prefix = pos[None] < P[:, None]  # (B, H)
     tok_sig = torch.where(is_prefix, torch.zeros_like(sig_a)[:, None], sig_a[:, None])  # (B,H)
+    lay = model.layout
     noisy, vstar, valid = {}, {}, {}
     off = 0
     for s in pack_order():
         n = counts.get(s, 0)
-        x = batch[f"target_{s}"].to(device)  # (B_s, H, dim)
+        x = lay.to_row(s, batch[f"target_{s}"].to(device))  # (B_s, H, row_dim)
         if n:
             e = torch.randn(x.shape, generator=generator).to(device)
             ts = tok_sig[off: off + n, :, None]
             noisy[s] = (1 - ts) * x + ts * e
             vstar[s] = e - x
-            valid[s] = batch[f"valid_{s}"].to(device) & ~is_prefix[off: off + n, :, None]
+            v = lay.to_row(s, batch[f"valid_{s}"].to(device))
+            valid[s] = v & ~is_prefix[off: off + n, :, None]
         off += n
     ids, tmask = model.text.tokenize(batch["instruction"])
     vid, vel = model(
@@ -70,10 +82,17 @@ def training_losses(
     mv = batch["video_valid"].to(device)[:, :, None, None].expand(B, Lf, h * w, C)
     out = {"video": group_loss(pv, tv, mv.reshape(B, Lf * h * w, C))[0]}
     zero = lat.sum() * 0.0
-    for s in ("nav", "manip"):
-        k = ACT_SPLIT[s]
-        if s in vel:
-            p, t, m = vel[s].float(), vstar[s], valid[s]
+    for s in STREAMS:
+        k = lay.act[s]
+        rows = [r for r in pack_order() if r in vel and lay.offset(r, s) is not None]
+        if rows:
+            if not lay.joint:
+                p, t, m = vel[s].float(), vstar[s], valid[s]
+            else:  # the dims of stream s in every row (rows of the other stream: all invalid)
+                o, d = lay.offset(rows[0], s), lay.dim(s)
+                p = torch.cat([vel[r][..., o: o + d].float() for r in rows], 0)
+                t = torch.cat([vstar[r][..., o: o + d] for r in rows], 0)
+                m = torch.cat([valid[r][..., o: o + d] for r in rows], 0)
             out[f"{s}_act"] = group_loss(p[..., :k], t[..., :k], m[..., :k])[0]
             out[f"{s}_aux"] = group_loss(p[..., k:], t[..., k:], m[..., k:])[0]
         else:  # stream absent from this batch: exactly zero, no graph into its encoder/head

@@ -6,10 +6,22 @@ active streams plus ``"aux"`` predictions (``nav_bbox`` (H, 4), ``nav_map_uv`` (
 ``manip_tracks`` (H, 4), ``manip_vis`` (H, 2) in [0, 1]). Rotations come back as rot6d of a
 Gram-Schmidt-orthonormalised matrix and grippers are clipped to [0, 1].
 
+Variants (``uniwam_policy.variants``) change what comes back:
+
+- ``velocity_actions``: ``metadata["interface"] == "velocity"`` and ``"nav"`` is (H, 2) body
+  velocity commands (v m/s, omega rad/s), one per 15 Hz tick;
+- ``no_bbox`` / ``no_map``: the removed target is absent from ``"aux"``;
+- ``eef_base``: the model predicts base-frame EEF poses; ``infer`` maps them into the current
+  main-camera frame the env expects with ``obs["T_base_cam"]`` (4, 4), the main camera pose in
+  the robot base frame (``uniwam_sim`` envs with an arm put it in every observation); without
+  that key it raises ``ValueError``. A manip prefix is given in the camera frame as usual;
+- the architecture variants return the same format.
+
 Asynchronous execution: pass ``obs["prefix"] = {"nav": (P, 3) or (P, 9), "manip": (P, 20) or
-(P, 26)}`` (actions already committed for execution, expressed in the new chunk's frame); they
-are re-imposed at every denoising step. Missing auxiliary dims of a prefix are taken from the
-previous chunk's prediction at the same positions (or left at the normalised mid-point).
+(P, 26)}`` (actions already committed for execution, expressed in the new chunk's frame; widths
+follow the variant: velocity (P, 2), no_bbox nav (P, 3) or (P, 5), ...); they are re-imposed at
+every denoising step. Missing auxiliary dims of a prefix are taken from the previous chunk's
+prediction at the same positions (or left at the normalised mid-point).
 """
 
 from __future__ import annotations
@@ -20,15 +32,13 @@ import numpy as np
 import torch
 
 from .checkpoint import load_checkpoint
-from .config import MANIP_ACT_DIM, NAV_ACT_DIM, STREAMS
-from .data import NormStats, _pad_state, obs_canvas
+from .config import STREAMS
+from .data import NormStats, _pad_state, eef_change_frame, obs_canvas
 from .inference import ActionSampler
-from .model import STREAM_DIMS, UniWAM, pack_order
+from .model import UniWAM, pack_order
 from .tokenizer import frames_to_float
 
 __all__ = ["UniWAMPolicy", "load_policy", "rot6d_orthonormalize"]
-
-ACT = {"nav": NAV_ACT_DIM, "manip": MANIP_ACT_DIM}
 
 
 def rot6d_orthonormalize(r6: np.ndarray) -> np.ndarray:
@@ -56,20 +66,44 @@ class UniWAMPolicy:
         self.stats, self.seed = stats, int(seed)
         self.sampler = ActionSampler(self.model, self.tokenizer, self.cfg.train.inference_steps,
                                      mode=mode, use_cache=use_cache)
+        self.layout = self.model.layout
+        mc = self.cfg.model
+        velocity = mc.nav_action == "velocity"
         self.metadata = {
-            "name": name, "streams": list(self.streams), "interface": "pose",
+            "name": name, "streams": list(self.streams),
+            "interface": "velocity" if velocity else "pose",
             "action_horizon": self.cfg.model.horizon, "control_hz": 15,
             "preset": self.cfg.name, "inference_steps": self.cfg.train.inference_steps,
-            "nav_frame": "base frame at chunk start (x fwd, y left), waypoint k after k+1 ticks",
+            "nav_frame": ("body velocity (v m/s, omega rad/s) held during tick k" if velocity else
+                          "base frame at chunk start (x fwd, y left), waypoint k after k+1 ticks"),
             "manip_frame": "current main camera frame (OpenCV)",
+            "arch": mc.arch,
         }
+        if mc.manip_frame == "base":
+            self.metadata["manip_frame"] += (" (predicted in the robot base frame, converted "
+                                             "with obs['T_base_cam'])")
         self.reset()
 
     def reset(self) -> None:
         self._gen = torch.Generator().manual_seed(self.seed)
         self._last: dict[str, np.ndarray] = {}
 
-    def _prefix(self, obs: dict) -> tuple[dict | None, int]:
+    def _T_base_cam(self, obs: dict) -> np.ndarray | None:
+        """obs["T_base_cam"] (4, 4) when the manip stream predicts base-frame targets."""
+        if self.cfg.model.manip_frame != "base" or "manip" not in self.streams:
+            return None
+        T = obs.get("T_base_cam")
+        if T is None:
+            raise ValueError("this checkpoint (manip_frame='base', variant eef_base) predicts "
+                             "base-frame EEF targets and needs obs['T_base_cam'] (4, 4), the "
+                             "main camera pose in the robot base frame, to return them in the "
+                             "camera frame; the observation has no such key")
+        T = np.asarray(T, np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f"obs['T_base_cam'] must be a finite (4, 4) matrix, got {T.shape}")
+        return T
+
+    def _prefix(self, obs: dict, T_base_cam) -> tuple[dict | None, int]:
         pre = obs.get("prefix")
         if not pre:
             return None, 0
@@ -80,23 +114,26 @@ class UniWAMPolicy:
         P = next(iter(lens.values()))
         if not 0 < P < self.cfg.model.horizon:
             raise ValueError(f"prefix length must be in 1..{self.cfg.model.horizon - 1}, got {P}")
+        lay = self.layout
         out = {}
         for s in self.streams:
             a = np.asarray(pre[s], np.float32)
-            d = STREAM_DIMS[s]
-            if a.shape[1] == ACT[s]:
+            d, k = lay.dim(s), lay.act[s]
+            if a.ndim != 2 or a.shape[1] not in (k, d):
+                raise ValueError(f"prefix[{s!r}] must have {k} or {d} columns, got "
+                                 f"{a.shape[1] if a.ndim == 2 else a.shape}")
+            if s == "manip" and T_base_cam is not None:  # camera frame -> the model's base frame
+                a = a.copy()
+                a[:, :k] = eef_change_frame(a[:, :k], T_base_cam)
+            if a.shape[1] == k:
                 full = np.zeros((P, d), np.float32)
-                full[:, : ACT[s]] = self.stats.norm(s, np.pad(a, ((0, 0), (0, d - ACT[s]))))[:,
-                                                                                      : ACT[s]]
+                full[:, :k] = self.stats.norm(s, np.pad(a, ((0, 0), (0, d - k))))[:, :k]
                 if s in self._last:
-                    full[:, ACT[s]:] = self._last[s][:P, ACT[s]:]
-            elif a.shape[1] == d:
-                full = self.stats.norm(s, a)
+                    full[:, k:] = self._last[s][:P, k:]
             else:
-                raise ValueError(f"prefix[{s!r}] must have {ACT[s]} or {d} columns, got "
-                                 f"{a.shape[1]}")
-            pad = np.zeros((self.cfg.model.horizon, d), np.float32)
-            pad[:P] = full
+                full = self.stats.norm(s, a)
+            pad = np.zeros((self.cfg.model.horizon, lay.row_dim(s)), np.float32)
+            pad[:P] = lay.to_row(s, full)
             out[s] = torch.from_numpy(pad)[None].to(self.device)
         return out, P
 
@@ -105,6 +142,7 @@ class UniWAMPolicy:
         if not isinstance(obs, dict):
             raise ValueError(f"obs must be a dict, got {type(obs).__name__}")
         hw = self.cfg.tokenizer.canvas_hw
+        lay = self.layout
         counts = {s: (1 if s in self.streams else 0) for s in pack_order()}
         rows = [s for s in pack_order() if counts[s]]
         canv = np.stack([obs_canvas(obs, s, hw) for s in rows])  # (B, H, W, 3)
@@ -112,6 +150,7 @@ class UniWAMPolicy:
         instr = obs.get("instruction", "")
         if not isinstance(instr, str):
             raise ValueError(f"obs['instruction'] must be a str, got {type(instr).__name__}")
+        T_base_cam = self._T_base_cam(obs)
         ids, tmask = self.model.text.tokenize([instr] * len(rows))
         st = obs.get("state")
         sv = st is not None
@@ -120,30 +159,38 @@ class UniWAMPolicy:
         state = torch.from_numpy(np.repeat(st[None], len(rows), 0)).to(self.device)
         state_valid = torch.full((len(rows),), sv, dtype=torch.bool, device=self.device)
         Hz = self.cfg.model.horizon
-        noise = {s: torch.randn(1, Hz, STREAM_DIMS[s], generator=self._gen).to(self.device)
+        noise = {s: torch.randn(1, Hz, lay.row_dim(s), generator=self._gen).to(self.device)
                  for s in rows}
-        prefix, P = self._prefix(obs)
+        prefix, P = self._prefix(obs, T_base_cam)
         x = self.sampler(counts, frame, ids.to(self.device), tmask.to(self.device), state,
                          state_valid, noise, prefix, P)
         out: dict = {"aux": {}}
         for s in rows:
-            y = x[s][0].float().cpu().numpy()  # (H, dim) normalised
+            y = lay.from_row(s, x[s][0].float().cpu().numpy())  # (H, dim) normalised
             self._last[s] = y
             raw = self.stats.denorm(s, y)
-            a = raw[:, : ACT[s]].copy()
-            aux = raw[:, ACT[s]:]
+            k = lay.act[s]
+            a = raw[:, :k].copy()
+            aux, o = {}, k
+            for name, w in lay.aux_parts[s]:
+                aux[name] = raw[:, o: o + w]
+                o += w
             if s == "nav":
                 out["nav"] = a.astype(np.float32)
-                out["aux"]["nav_bbox"] = np.clip(aux[:, :4], 0, 1).astype(np.float32)
-                out["aux"]["nav_map_uv"] = np.clip(aux[:, 4:6], 0, 1).astype(np.float32)
+                if "bbox" in aux:
+                    out["aux"]["nav_bbox"] = np.clip(aux["bbox"], 0, 1).astype(np.float32)
+                if "map_uv" in aux:
+                    out["aux"]["nav_map_uv"] = np.clip(aux["map_uv"], 0, 1).astype(np.float32)
             else:
                 for arm in range(2):
                     o = 10 * arm
                     a[:, o + 3: o + 9] = rot6d_orthonormalize(a[:, o + 3: o + 9])
                     a[:, o + 9] = np.clip(a[:, o + 9], 0, 1)
+                if T_base_cam is not None:  # base-frame prediction -> the env's camera frame
+                    a = eef_change_frame(a, np.linalg.inv(T_base_cam))
                 out["manip"] = a.astype(np.float32)
-                out["aux"]["manip_tracks"] = aux[:, :4].astype(np.float32)
-                out["aux"]["manip_vis"] = np.clip(aux[:, 4:6], 0, 1).astype(np.float32)
+                out["aux"]["manip_tracks"] = aux["tracks"].astype(np.float32)
+                out["aux"]["manip_vis"] = np.clip(aux["vis"], 0, 1).astype(np.float32)
         return out
 
 
