@@ -93,6 +93,6 @@ def test_episode_is_deterministic(tmp_path):
     from uniwam_sim.datagen.demos import record_episode
     from uniwam_sim.fileio import sha256_file as sha256
 
-    a = record_episode("single-tray", 7, tmp_path / "a.mcap", image_size=(64, 48))
-    b = record_episode("single-tray", 7, tmp_path / "b.mcap", image_size=(64, 48))
-    assert a == b and sha256(tmp_path / "a.mcap") == sha256(tmp_path / "b.mcap")
+    a = record_episode("single-tray", 7, tmp_path / "a.mcap", image_size=(64, 48), max_ticks=150)
+    b = record_episode("single-tray", 7, tmp_path / "b.mcap", image_size=(64, 48), max_ticks=150)
+    assert a == b and a["ticks"] == 150 and sha256(tmp_path / "a.mcap") == sha256(tmp_path / "b.mcap")

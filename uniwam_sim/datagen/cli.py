@@ -9,7 +9,8 @@ def _demos(args) -> int:
     from .demos import DemoConfig, generate
 
     cfg = DemoConfig(task=args.task, episodes=args.episodes, seed=args.seed, workers=args.workers, out=args.out,
-                     success_only=args.success_only, image_size=(args.width, args.height))
+                     success_only=args.success_only, image_size=(args.width, args.height), image_format=args.image_format,
+                     max_ticks=args.max_ticks, range=args.range)
     rows = generate(cfg, progress=not args.quiet)
     ok = sum(r["success"] for r in rows)
     print(f"{len(rows)} episodes in {args.out}/manifest.jsonl, {ok} successful")
@@ -47,6 +48,11 @@ def register(sub) -> None:
     d.add_argument("--success-only", action="store_true", help="keep successful episodes only (retries other seeds)")
     d.add_argument("--width", type=int, default=384)
     d.add_argument("--height", type=int, default=320)
+    d.add_argument("--image-format", choices=["jpeg", "png"], default="jpeg",
+                   help="codec of every camera image (png: lossless, several times larger)")
+    d.add_argument("--max-ticks", type=int, default=None, help="end each episode after this many ticks (smoke runs)")
+    d.add_argument("--range", choices=["short", "mid", "long"], default=None,
+                   help="mobile tasks: start-distance range of the navigation part (default: any)")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(fn=_demos)
 

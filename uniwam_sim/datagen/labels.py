@@ -15,8 +15,8 @@ shorter than ``n_run`` removed. Quality codes: 1 visible, 2 valid but occluded, 
 
 Alg. 3 (:func:`label_dataset`): all episodes in parallel, the calibration resolved from the
 registry and checked against the digest recorded in the episode, ``<id>.labels.npz`` and a
-``<id>.labels_report.json`` beside each episode, then a final check that every manifest episode
-has complete labels.
+``<id>.labels_report.json`` (with the labelled MCAP's sha256) beside each episode, then a final
+check that every manifest episode has complete labels of its current recording.
 """
 
 from __future__ import annotations
@@ -244,15 +244,18 @@ def visibility(episode: dict, uv: np.ndarray, valid: np.ndarray, scorer, params:
 
 # ---------------------------------------------------------------------------------------- Alg. 3
 def _load(path: Path) -> dict:
-    from ..recording import read_episode
+    """Meta, ticks, main-camera frames and gripper segmentation of one episode (the other
+    cameras' images are left encoded: labels need the main view only)."""
+    from ..recording import _decode_image, read_episode
 
-    rec = read_episode(path)
+    rec = read_episode(path, decode_images=False)
     tp = rec["topics"]
     meta = tp["/episode"][0][1]
     role = meta["main_role"]
     ticks = [m for _, m in tp["/tick"]]
-    frames = np.stack([m["image"] for _, m in tp[f"/camera/{role}/image"]])
-    seg = np.stack([m["image"][..., 0] for _, m in tp.get("/camera/main_seg/image", [])]) if tp.get("/camera/main_seg/image") else None
+    frames = np.stack([_decode_image(m) for _, m in tp[f"/camera/{role}/image"]])
+    seg_msgs = tp.get("/camera/main_seg/image")
+    seg = np.stack([_decode_image(m)[..., 0] for _, m in seg_msgs]) if seg_msgs else None
     if len(frames) != len(ticks):
         raise LabelError(f"{path}: {len(frames)} frames but {len(ticks)} ticks")
     return {"meta": meta, "ticks": ticks, "frames": frames, "seg": seg,
@@ -294,8 +297,10 @@ def label_episode(path, params: LabelParams = LabelParams(), scorer=None, op_mas
     np.savez_compressed(f"{stem}.labels.npz", uv_j6=g["uv_j6"].astype(np.float32), uv_vis=g["uv_vis"].astype(np.float32),
                         valid=g["valid"], visible=v["z"], score=v["score"].astype(np.float32), quality=v["quality"],
                         tracks=tracks, track_vis=track_vis)
+    from ..fileio import sha256_file
+
     report = {
-        "episode": path.name, "frames": T, "arms": meta["arms"], "scorer": scorer.name, "params": asdict(params),
+        "episode": path.name, "episode_sha256": sha256_file(path), "frames": T, "arms": meta["arms"], "scorer": scorer.name, "params": asdict(params),
         "calibration": prov, "o_vis_flange": [o.tolist() for o in o_vis],
         "per_arm": {arm: {"valid": int(g["valid"][:, i].sum()), "visible": int(v["z"][:, i].sum()),
                           "occluded": int(((v["quality"][:, i]) == 2).sum()), "invalid": int((v["quality"][:, i] == 0).sum())}
@@ -328,6 +333,9 @@ def check_complete(data_dir) -> list[str]:
             bad.append(row["id"])
             continue
         r = json.loads(rep.read_text())
+        if "sha256" in row and r.get("episode_sha256") != row["sha256"]:  # labels of another recording
+            bad.append(row["id"])
+            continue
         with np.load(lab) as z:
             if z["quality"].shape[0] != r["frames"] or not r.get("complete"):
                 bad.append(row["id"])
