@@ -3,6 +3,8 @@
 Data contract (one ``step`` executes one action chunk):
 
 - observation ``{"images": {role: uint8 (H, W, 3)}, "state": float32 (S,), "instruction": str}``
+  (with the manip stream also ``"T_base_cam"`` float32 (4, 4): the main camera pose in the robot
+  base frame)
   plus ``"privileged"`` (world base pose, MAP, reference path) when the env is made with
   ``privileged=True`` (scripted experts only). Roles: ``nav``, ``manip``, ``wrist_left``,
   ``wrist_right`` on mobile robots. ``state`` = per arm [joint positions (rad), gripper opening
@@ -116,11 +118,14 @@ class SimEnv(gym.Env):
         self.episode: dict[str, Any] = {}
         self.trajectory: list[np.ndarray] = []  # world base pose after every tick
         w, h = self.image_size
-        self.observation_space = gym.spaces.Dict({
+        obs_spaces = {
             "images": gym.spaces.Dict({r: gym.spaces.Box(0, 255, (h, w, 3), np.uint8) for r in roles}),
             "state": gym.spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float32),
             "instruction": gym.spaces.Text(max_length=512, charset=string.printable),
-        })
+        }
+        if "manip" in self.streams:  # main camera pose (OpenCV axes) in the robot base (root-body) frame
+            obs_spaces["T_base_cam"] = gym.spaces.Box(-np.inf, np.inf, (4, 4), np.float32)
+        self.observation_space = gym.spaces.Dict(obs_spaces)
         spaces = {}
         if "nav" in self.streams:
             spaces["nav"] = self._nav_space()
@@ -265,6 +270,10 @@ class SimEnv(gym.Env):
 
     def _obs(self) -> dict:
         obs = {"images": self.render_images(), "state": self._state(), "instruction": self.episode["instruction"]}
+        if self.arms is not None:  # lets a base-frame policy return camera-frame targets
+            from .geometry import invert
+
+            obs["T_base_cam"] = (invert(self.arms.T_world_base()) @ self.T_world_main_cam()).astype(np.float32)
         if self.privileged:
             priv = {"base_pose": self.base_pose.astype(np.float32)}
             for key in ("map", "reference_path"):  # tasks without navigation have neither

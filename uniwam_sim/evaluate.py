@@ -99,7 +99,7 @@ def run_episode(env, policy, index: int, seed: int, *, on_tick: Callable | None 
             if "nav" in act and interface != "primitive" and metrics.is_near_zero(act["nav"], interface, dt=env.control_dt):
                 del act["nav"]
             if not act and "nav" in env.streams:
-                act = {"nav": np.zeros((1, 3), np.float32)}
+                act = {"nav": np.zeros((1, 2 if interface == "velocity" else 3), np.float32)}
             if not act:
                 raise UniwamError(f"policy {policy.metadata.get('name')!r} returned no chunk for {list(env.streams)}")
         else:
