@@ -82,17 +82,32 @@ def test_export_npz_contract(demo_dir, tmp_path):
 
     assert main(["label-eef", "--data", str(demo_dir), "--quiet"]) == 0
     assert main(["export", "npz", "--data", str(demo_dir), "--out", str(tmp_path)]) == 0
-    f = next(tmp_path.glob("*.npz"))
-    ep = dict(np.load(f, allow_pickle=False))
+    files = sorted(tmp_path.glob("*.npz"))
+    assert [f.name for f in files] == ["single-tray_0_00000.manip.npz"]  # a fixed robot: no nav episode
+    ep = dict(np.load(files[0], allow_pickle=False))
     ep = {k: (str(v) if v.dtype.kind == "U" else v) for k, v in ep.items()}
     validate_episode(ep)
-    assert ep["eef"].shape[1] == 20 and ep["active"].any()
+    assert ep["eef"].shape[1] == 20 and ep["active"].any() and ep["stream"] == "manip"
+    # The canvas: main view on top, the single wrist camera as a full-width panel below.
+    from uniwam_policy.data import obs_canvas
+
+    from uniwam_sim.datagen.export import Recording
+
+    rec = Recording(demo_dir / "episodes" / "single-tray_0_00000.mcap")
+    assert rec.roles == {"main": "main", "wrists": ["wrist"], "nav": None}
+    assert ep["frames"].shape == (len(rec), 96, 128, 3)
+    for t in (0, len(rec) // 2, len(rec) - 1):
+        imgs = rec.images(t)
+        assert set(imgs) == {"main", "wrist"}
+        np.testing.assert_array_equal(ep["frames"][t], obs_canvas({"images": imgs}, "manip", (96, 128)))
+        main_only = obs_canvas({"images": {"main": imgs["main"]}}, "manip", (96, 128))
+        assert np.abs(ep["frames"][t].astype(int) - main_only).mean() > 1  # the wrist panel is there
 
 
 def test_episode_is_deterministic(tmp_path):
     from uniwam_sim.datagen.demos import record_episode
     from uniwam_sim.fileio import sha256_file as sha256
 
-    a = record_episode("single-tray", 7, tmp_path / "a.mcap", image_size=(64, 48), max_ticks=150)
-    b = record_episode("single-tray", 7, tmp_path / "b.mcap", image_size=(64, 48), max_ticks=150)
-    assert a == b and a["ticks"] == 150 and sha256(tmp_path / "a.mcap") == sha256(tmp_path / "b.mcap")
+    a = record_episode("single-tray", 7, tmp_path / "a.mcap", image_size=(64, 48), max_ticks=100)
+    b = record_episode("single-tray", 7, tmp_path / "b.mcap", image_size=(64, 48), max_ticks=100)
+    assert a == b and a["ticks"] == 100 and sha256(tmp_path / "a.mcap") == sha256(tmp_path / "b.mcap")

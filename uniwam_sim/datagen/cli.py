@@ -27,14 +27,20 @@ def _label(args) -> int:
 
 
 def _export(args) -> int:
-    from .export import export_lerobot, export_npz
+    from .export import ExportError, export_lerobot, export_npz
 
     if args.format == "lerobot":
         out = export_lerobot(args.data, args.out)
         print(f"wrote LeRobotDataset v3 at {out}")
     else:
-        paths = export_npz(args.data, args.out)
-        print(f"wrote {len(paths)} npz episodes to {args.out}")
+        hw = None
+        if args.canvas_height or args.canvas_width:
+            if not (args.canvas_height and args.canvas_width):
+                raise ExportError("give both --canvas-height and --canvas-width (the model's tokenizer canvas_hw)")
+            hw = (args.canvas_height, args.canvas_width)
+        paths = export_npz(args.data, args.out, canvas_hw=hw)
+        nav = sum(p.name.endswith(".nav.npz") for p in paths)
+        print(f"wrote {len(paths)} npz episodes to {args.out} ({len(paths) - nav} manip, {nav} nav)")
     return 0
 
 
@@ -71,4 +77,7 @@ def register(sub) -> None:
     e.add_argument("format", choices=["lerobot", "npz"])
     e.add_argument("--data", required=True)
     e.add_argument("--out", required=True)
+    e.add_argument("--canvas-height", type=int, default=0,
+                   help="npz: canvas height (default: the recorded image height); match the model's canvas_hw")
+    e.add_argument("--canvas-width", type=int, default=0, help="npz: canvas width (default: the recorded image width)")
     e.set_defaults(fn=_export)

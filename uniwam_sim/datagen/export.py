@@ -1,15 +1,35 @@
 """Exports of labelled demos: the policy package's npz contract and LeRobotDataset v3.
 
-``export npz``: one ``*.npz`` per episode in the manipulation-episode contract of
-``uniwam_policy.data`` (frames = main view as the canvas, eef (T, 20), arm_mask, tracks (T, 4),
-track_vis (T, 2), state, instruction, active), plus the navigation-episode contract for mobile
-episodes is left out (their nav part needs bbox / MAP projections, see the map-data exporter).
+``export npz``: per manifest episode ``<id>``, in the episode contracts of ``uniwam_policy.data``
+(``from_directory`` reads every ``*.npz`` below a folder and takes the stream from each file's
+``stream`` key, so one export folder holds both streams):
+
+- ``<id>.manip.npz`` (stream ``manip``): ``frames`` = the manipulation canvas, composed per frame
+  from the recorded main view and wrist views by ``uniwam_policy.data.obs_canvas(obs, "manip",
+  hw)``, the very function the policy calls on the env's observation at inference (main view on
+  top, wrist panels below; ``hw`` = ``canvas_hw``, by default the recorded (height, width)), eef
+  (T, 20) in the main camera frame, arm_mask, tracks (T, 4), track_vis (T, 2), state, instruction,
+  active (the frame lies in an active manipulation window);
+- ``<id>.nav.npz`` (stream ``nav``, tasks with the nav stream, i.e. ``mm-*``): ``frames`` = the
+  nav camera through ``obs_canvas(obs, "nav", hw)``, base_pose (T, 3) world, state, bbox (T, 4)
+  of the target piece and map_uv (T, 2) of the task's MAP in the nav camera (clipped to [0, 1]),
+  bbox_valid / map_uv_valid, instruction. It spans the whole trajectory, like the nav windows of
+  :func:`.windows.split_windows`: windows where the base drives are active, those of the
+  manipulation phase (base parked) idle, and the sampler weights them so;
+- ``<id>.windows.json``: the windows of both streams (:func:`.windows.split_windows`, horizon 16,
+  stride 1).
+
+A ``<id>.npz`` left by the exporter before the two-stream names is deleted (it would be read as a
+duplicate). Episodes recorded before wrist cameras (format 1) are refused with the advice to
+rerun ``demos`` (see :mod:`.demos`); labels must belong to the current recording (sha256).
 
 ``export lerobot``: the LeRobotDataset v3 layout::
 
     meta/info.json  meta/stats.json  meta/tasks.parquet  meta/episodes/chunk-000/file-000.parquet
     data/chunk-000/file-000.parquet              (one row per frame, all episodes)
     videos/observation.images.main/chunk-000/file-000.mp4   (episodes concatenated)
+    videos/observation.images.<wrist role>/...  one video feature per wrist camera
+    videos/observation.images.nav/...           mobile tasks: the nav camera
 
 Parquet needs ``pyarrow`` (not a dependency of uniwam-sim: install it to export).
 """
@@ -17,15 +37,15 @@ Parquet needs ``pyarrow`` (not a dependency of uniwam-sim: install it to export)
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import UniwamError
-from .labels import _load
 from .windows import WindowRule, split_windows
 
-__all__ = ["ExportError", "episode_arrays", "export_lerobot", "export_npz"]
+__all__ = ["ExportError", "Recording", "episode_arrays", "export_lerobot", "export_npz"]
 
 FPS = 15
 
@@ -41,47 +61,153 @@ def _rows(data_dir: Path) -> list[dict]:
     return [json.loads(x) for x in mf.read_text().splitlines() if x.strip()]
 
 
-def episode_arrays(path: Path) -> dict:
-    """Per-frame arrays of one labelled episode (labels from ``<stem>.labels.npz``)."""
-    ep = _load(path)
-    stem = path.with_suffix("")
-    lab = Path(f"{stem}.labels.npz")
+class Recording:
+    """One demo MCAP with its images left encoded; :meth:`image` decodes one frame of one role."""
+
+    def __init__(self, path):
+        from ..recording import read_episode
+        from .demos import FORMAT
+
+        self.path = Path(path)
+        tp = read_episode(self.path, decode_images=False)["topics"]
+        self.meta = tp["/episode"][0][1]
+        fmt = self.meta.get("format", 1)
+        if fmt != FORMAT:
+            raise ExportError(f"{self.path.name} was recorded in demo format {fmt} (format 1: main camera only, no "
+                              f"wrist or nav cameras); this exporter reads format {FORMAT}. Rerun `uniwam-sim demos` "
+                              f"with the same arguments (it re-records such episodes) and `label-eef`, then export.")
+        self.ticks = [m for _, m in tp["/tick"]]
+        self.roles = self.meta["roles"]
+        self._images = {t.split("/")[2]: [m for _, m in ms] for t, ms in tp.items()
+                        if t.startswith("/camera/") and t.endswith("/image")}
+        for role in self.view_roles:
+            n = len(self._images.get(role, ()))
+            if n != len(self.ticks):
+                raise ExportError(f"{self.path.name}: camera {role!r} has {n} frames but there are {len(self.ticks)} ticks")
+
+    @property
+    def view_roles(self) -> list[str]:
+        """Recorded camera roles: main, wrists, then nav (mobile tasks)."""
+        return [self.roles["main"], *self.roles["wrists"]] + ([self.roles["nav"]] if self.roles.get("nav") else [])
+
+    def __len__(self) -> int:
+        return len(self.ticks)
+
+    def image(self, role: str, t: int) -> np.ndarray:
+        from ..recording import _decode_image
+
+        return _decode_image(self._images[role][t])
+
+    def images(self, t: int, roles=None) -> dict[str, np.ndarray]:
+        """``{role: image}`` of frame ``t``: the ``obs["images"]`` the env would have returned."""
+        return {r: self.image(r, t) for r in (self.view_roles if roles is None else roles)}
+
+    def canvases(self, stream: str, hw: tuple[int, int]) -> np.ndarray:
+        """(T, H, W, 3) uint8: ``obs_canvas(obs, stream, hw)`` of every frame."""
+        from uniwam_policy.data import obs_canvas
+
+        roles = [self.roles["main"], *self.roles["wrists"]] if stream == "manip" else [self.roles["nav"]]
+        out = np.empty((len(self), *hw, 3), np.uint8)
+        for t in range(len(self)):
+            out[t] = obs_canvas({"images": self.images(t, roles)}, stream, hw)
+        return out
+
+
+def _labels(rec: Recording, sha256: str | None) -> dict:
+    stem = rec.path.with_suffix("")
+    lab, rep = Path(f"{stem}.labels.npz"), Path(f"{stem}.labels_report.json")
+    hint = f"run uniwam-sim label-eef --data {rec.path.parent.parent} first"
     if not lab.exists():
-        raise ExportError(f"{path.name} has no labels; run uniwam-sim label-eef --data {path.parent.parent} first")
-    z = np.load(lab)
-    ticks = ep["ticks"]
+        raise ExportError(f"{rec.path.name} has no labels; {hint}")
+    if sha256 is not None and (not rep.exists() or json.loads(rep.read_text()).get("episode_sha256") != sha256):
+        raise ExportError(f"the labels of {rec.path.name} belong to another recording of it; {hint}")
+    with np.load(lab) as z:
+        return {"tracks": z["tracks"], "track_vis": z["track_vis"]}
+
+
+def episode_arrays(path, canvas_hw: tuple[int, int] | None = None, *, sha256: str | None = None,
+                   compose: bool = True) -> dict:
+    """Per-frame arrays of one labelled episode (labels from ``<stem>.labels.npz``).
+
+    ``frames``: the manipulation canvas at ``canvas_hw`` (H, W; default the recorded size), only
+    with ``compose``; ``nav``: the nav-stream episode (tasks with the nav stream; its frames only
+    with ``compose``), else None. ``sha256``: the manifest's hash of the MCAP, which the labels
+    must have been made from.
+    """
+    rec = path if isinstance(path, Recording) else Recording(path)
+    meta, ticks = rec.meta, rec.ticks
+    z = _labels(rec, sha256)
     T = len(ticks)
+    if len(z["tracks"]) != T:
+        raise ExportError(f"{rec.path.name}: labels have {len(z['tracks'])} frames but the episode {T}; rerun label-eef")
+    W, H = meta["image_size"]
+    hw = (H, W) if canvas_hw is None else (int(canvas_hw[0]), int(canvas_hw[1]))
     eef = np.array([np.asarray(t["eef_cam"]).reshape(-1) for t in ticks], np.float32)  # (T, 20)
     state = np.array([t["state"] for t in ticks], np.float32)
     base = np.array([t["base_pose"] for t in ticks], np.float32)
-    A = len(ep["meta"]["arms"])
+    A = len(meta["arms"])
     eef_base = np.array([[np.asarray(a["T_base_eef"])[:3, 3] for a in t["arms"]] for t in ticks])  # (T, A, 3)
     grip = eef.reshape(T, 2, 10)[:, :A, 9]
-    wins = split_windows(base if "nav" in ep["meta"]["streams"] else None, eef_base, grip, WindowRule(horizon=16, stride=1))
+    mobile = "nav" in meta["streams"]
+    wins = split_windows(base if mobile else None, eef_base, grip, WindowRule(horizon=16, stride=1))
     active = np.zeros(T, bool)
     for w in wins:
         if w.stream == "manip" and w.active:
             active[w.start:w.end] = True
-    return {"frames": ep["frames"], "eef": eef, "arm_mask": np.array([i < A for i in range(2)]), "tracks": z["tracks"],
-            "track_vis": z["track_vis"], "state": state, "instruction": ep["meta"]["instruction"], "active": active,
-            "base_pose": base, "meta": ep["meta"], "windows": [w.to_dict() for w in wins]}
+    out = {"eef": eef, "arm_mask": np.array([i < A for i in range(2)]), "tracks": z["tracks"],
+           "track_vis": z["track_vis"], "state": state, "instruction": meta["instruction"], "active": active,
+           "base_pose": base, "meta": meta, "windows": [w.to_dict() for w in wins],
+           "phase": np.array([t.get("phase", "") for t in ticks]), "canvas_hw": hw, "nav": None}
+    if compose:
+        out["frames"] = rec.canvases("manip", hw)
+    if mobile and rec.roles.get("nav"):
+        lab = [t["nav"] for t in ticks]
+        nav = {"stream": "nav", "base_pose": base, "state": state,
+               "bbox": np.clip(np.array([x["bbox"] for x in lab], np.float32), 0, 1),
+               "bbox_valid": np.array([x["bbox_valid"] for x in lab], bool),
+               "map_uv": np.clip(np.array([x["map_uv"] for x in lab], np.float32), 0, 1),
+               "map_uv_valid": np.array([x["map_uv_valid"] for x in lab], bool),
+               "instruction": meta["instruction"]}
+        if compose:
+            nav["frames"] = rec.canvases("nav", hw)
+        out["nav"] = nav
+    return out
 
 
-def export_npz(data_dir, out_dir) -> list[Path]:
+def _save(path: Path, ep: dict) -> None:
+    """``save_episode`` through a hidden partial file (``from_directory``'s glob skips dotfiles)."""
     from uniwam_policy.data import save_episode
 
+    tmp = path.with_name(f".{path.stem}.partial.npz")
+    save_episode(str(tmp), ep)
+    os.replace(tmp, path)
+
+
+def export_npz(data_dir, out_dir, canvas_hw: tuple[int, int] | None = None) -> list[Path]:
+    """Write the npz episodes of every manifest row (see the module docstring); returns their paths."""
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for row in _rows(data_dir):
-        a = episode_arrays(data_dir / row["path"])
+        a = episode_arrays(data_dir / row["path"], canvas_hw, sha256=row.get("sha256"))
         ep = {k: a[k] for k in ("frames", "eef", "arm_mask", "tracks", "track_vis", "state", "instruction", "active")}
         ep["stream"] = "manip"
-        p = out_dir / f"{row['id']}.npz"
-        save_episode(str(p), ep)
-        (out_dir / f"{row['id']}.windows.json").write_text(json.dumps(a["windows"]))
+        (out_dir / f"{row['id']}.npz").unlink(missing_ok=True)  # the single-stream name of earlier exports
+        p = out_dir / f"{row['id']}.manip.npz"
+        _save(p, ep)
         paths.append(p)
+        nav_p = out_dir / f"{row['id']}.nav.npz"
+        if a["nav"] is not None:
+            _save(nav_p, a["nav"])
+            paths.append(nav_p)
+        else:
+            nav_p.unlink(missing_ok=True)
+        (out_dir / f"{row['id']}.windows.json").write_text(json.dumps(a["windows"]))
     return paths
+
+
+def _video_key(rec: Recording, role: str) -> str:
+    return "observation.images.main" if role == rec.roles["main"] else f"observation.images.{role}"
 
 
 def export_lerobot(data_dir, out_dir, repo_id: str = "uniwam-sim/demos") -> Path:
@@ -97,51 +223,64 @@ def export_lerobot(data_dir, out_dir, repo_id: str = "uniwam-sim/demos") -> Path
     rows = _rows(data_dir)
     (out / "meta" / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
     (out / "data" / "chunk-000").mkdir(parents=True, exist_ok=True)
-    vdir = out / "videos" / "observation.images.main" / "chunk-000"
-    vdir.mkdir(parents=True, exist_ok=True)
     tasks: dict[str, int] = {}
     cols: dict[str, list] = {k: [] for k in ("observation.state", "action", "observation.eef_tracks", "observation.eef_track_vis",
                                              "timestamp", "frame_index", "episode_index", "index", "task_index")}
     eps = []
-    writer = None
+    writers: dict[str, object] = {}  # video key -> writer, in the first episode's role order
+    keys: list[str] = []
     gidx = 0
     H = W = None
-    for e, row in enumerate(rows):
-        a = episode_arrays(data_dir / row["path"])
-        T = len(a["eef"])
-        ti = tasks.setdefault(a["instruction"], len(tasks))
-        if writer is None:
-            H, W = a["frames"].shape[1:3]
-            writer = imageio.get_writer(vdir / "file-000.mp4", fps=FPS, codec="libx264", quality=7, macro_block_size=1)
-        for f in a["frames"]:
-            writer.append_data(f)
-        act = np.concatenate([a["eef"][1:], a["eef"][-1:]])  # action at t = EEF target reached at t+1
-        cols["observation.state"] += list(a["state"])
-        cols["action"] += list(act)
-        cols["observation.eef_tracks"] += list(a["tracks"])
-        cols["observation.eef_track_vis"] += list(a["track_vis"].astype(np.int64))
-        cols["timestamp"] += list(np.arange(T, dtype=np.float32) / FPS)
-        cols["frame_index"] += list(range(T))
-        cols["episode_index"] += [e] * T
-        cols["index"] += list(range(gidx, gidx + T))
-        cols["task_index"] += [ti] * T
-        v0 = gidx / FPS
-        eps.append({"episode_index": e, "tasks": [a["instruction"]], "length": T, "data/chunk_index": 0, "data/file_index": 0,
-                    "dataset_from_index": gidx, "dataset_to_index": gidx + T,
-                    "videos/observation.images.main/chunk_index": 0, "videos/observation.images.main/file_index": 0,
-                    "videos/observation.images.main/from_timestamp": v0, "videos/observation.images.main/to_timestamp": v0 + T / FPS,
-                    "success": bool(row["success"]), "source_id": row["id"]})
-        gidx += T
-    if writer is not None:
-        writer.close()
+    try:
+        for e, row in enumerate(rows):
+            rec = Recording(data_dir / row["path"])
+            a = episode_arrays(rec, sha256=row.get("sha256"), compose=False)
+            T = len(a["eef"])
+            ti = tasks.setdefault(a["instruction"], len(tasks))
+            roles = {_video_key(rec, r): r for r in rec.view_roles}
+            if not writers:
+                W, H = rec.meta["image_size"]
+                keys = list(roles)
+                for k in keys:
+                    vdir = out / "videos" / k / "chunk-000"
+                    vdir.mkdir(parents=True, exist_ok=True)
+                    writers[k] = imageio.get_writer(vdir / "file-000.mp4", fps=FPS, codec="libx264", quality=7,
+                                                    macro_block_size=1)
+            elif list(roles) != keys or list(rec.meta["image_size"]) != [W, H]:
+                raise ExportError(f"{row['id']}: cameras {list(roles)} at {rec.meta['image_size']} differ from the first "
+                                  f"episode's {keys} at {[W, H]}; export one embodiment and image size per dataset")
+            for t in range(T):
+                for k in keys:
+                    writers[k].append_data(rec.image(roles[k], t))
+            act = np.concatenate([a["eef"][1:], a["eef"][-1:]])  # action at t = EEF target reached at t+1
+            cols["observation.state"] += list(a["state"])
+            cols["action"] += list(act)
+            cols["observation.eef_tracks"] += list(a["tracks"])
+            cols["observation.eef_track_vis"] += list(a["track_vis"].astype(np.int64))
+            cols["timestamp"] += list(np.arange(T, dtype=np.float32) / FPS)
+            cols["frame_index"] += list(range(T))
+            cols["episode_index"] += [e] * T
+            cols["index"] += list(range(gidx, gidx + T))
+            cols["task_index"] += [ti] * T
+            v0 = gidx / FPS
+            ep = {"episode_index": e, "tasks": [a["instruction"]], "length": T, "data/chunk_index": 0, "data/file_index": 0,
+                  "dataset_from_index": gidx, "dataset_to_index": gidx + T}
+            for k in keys:
+                ep |= {f"videos/{k}/chunk_index": 0, f"videos/{k}/file_index": 0, f"videos/{k}/from_timestamp": v0,
+                       f"videos/{k}/to_timestamp": v0 + T / FPS}
+            eps.append(ep | {"success": bool(row["success"]), "source_id": row["id"]})
+            gidx += T
+    finally:
+        for wr in writers.values():
+            wr.close()
     table = pa.table({k: [np.asarray(x).tolist() if np.ndim(x) else x for x in v] for k, v in cols.items()})
     pq.write_table(table, out / "data" / "chunk-000" / "file-000.parquet")
     pq.write_table(pa.Table.from_pylist(eps), out / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     pq.write_table(pa.table({"task_index": list(tasks.values()), "task": list(tasks)}), out / "meta" / "tasks.parquet")
     S = len(cols["observation.state"][0]) if gidx else 0
-    features = {
-        "observation.images.main": {"dtype": "video", "shape": [H, W, 3], "names": ["height", "width", "channels"],
-                                    "info": {"video.fps": FPS, "video.codec": "h264", "video.pix_fmt": "yuv420p"}},
+    video = {"dtype": "video", "shape": [H, W, 3], "names": ["height", "width", "channels"],
+             "info": {"video.fps": FPS, "video.codec": "h264", "video.pix_fmt": "yuv420p"}}
+    features = {k: dict(video) for k in keys} | {
         "observation.state": {"dtype": "float32", "shape": [S], "names": None},
         "action": {"dtype": "float32", "shape": [20], "names": None},
         "observation.eef_tracks": {"dtype": "float32", "shape": [4], "names": None},
