@@ -129,6 +129,12 @@ def test_one_mobile_demo_gives_a_nav_and_a_manip_episode(mm):
     assert {w["stream"] for w in wins} == {"nav", "manip"} and len(nw) == len(wins) - len(nw)
 
 
+def test_npz_export_is_deterministic(mm, tmp_path):
+    assert main(["export", "npz", "--data", str(mm.data), "--out", str(tmp_path)]) == 0
+    for p in sorted(tmp_path.iterdir()):
+        assert p.read_bytes() == (mm.npz / p.name).read_bytes(), p.name
+
+
 def test_lerobot_export_carries_wrist_and_nav_videos(mm, tmp_path):
     pq = pytest.importorskip("pyarrow.parquet")
     import imageio.v2 as imageio
