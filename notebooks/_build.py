@@ -2,6 +2,7 @@
 
     .venv/bin/python notebooks/_build.py            # (re)write notebooks/*.ipynb
     .venv/bin/python notebooks/_build.py --check    # exit 1 if a notebook differs from this script
+    .venv/bin/python notebooks/_build.py --execute all --setting full   # run headless, keep the outputs
 
 The notebooks are committed without outputs. Each has one parameter cell (tagged ``parameters``,
 papermill-style) with ``SETTING = "tiny"`` (a CPU smoke run of a few minutes whose numbers mean
@@ -276,10 +277,35 @@ def render(name: str) -> str:
     return nbformat.writes(build(name)) + "\n"
 
 
+def execute(name: str, setting: str, out: Path | None = None, timeout: float | None = None) -> Path:
+    """Run notebook ``name`` headless (nbclient, python3 kernel) with ``UNIWAM_NB_SETTING=setting``
+    and write the executed copy, outputs included, to ``out`` (default
+    ``runs/notebooks/<name>-<setting>.ipynb``); returns its path."""
+    import os
+
+    from nbclient import NotebookClient
+
+    os.environ["UNIWAM_NB_SETTING"] = setting
+    nb = nbformat.read(HERE / f"{name}.ipynb", as_version=4)
+    NotebookClient(nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(HERE)}}).execute()
+    out = Path(out) if out else HERE.parent / "runs" / "notebooks" / f"{name}-{setting}.ipynb"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    nbformat.write(nb, out)
+    print(f"executed {name} ({setting}) -> {out}")
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--check", action="store_true", help="exit 1 if a notebook on disk differs from this script")
+    p.add_argument("--execute", nargs="+", metavar="NAME", choices=[*NOTEBOOKS, "all"],
+                   help="run these notebooks headless (no timeout) and keep the executed copies under runs/notebooks/")
+    p.add_argument("--setting", choices=("tiny", "full"), default="tiny", help="with --execute (default tiny)")
     args = p.parse_args(argv)
+    if args.execute:
+        for name in (list(NOTEBOOKS) if "all" in args.execute else args.execute):
+            execute(name, args.setting)
+        return 0
     stale = []
     for name in NOTEBOOKS:
         path = HERE / f"{name}.ipynb"

@@ -496,6 +496,9 @@ def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, 
                 meta = _train(study, arm, data, run_dir, progress, log)
                 row.update(run_dir=str(run_dir), train_wall_s=meta.get("train_wall_s"), trained_now=meta["trained_now"],
                            steps_done=_train_step(run_dir), params=param_count(run_dir))
+                if row["steps_done"] < study.steps:  # stopped by max_minutes: scored as it is, resumed next run
+                    row.update(status="partial", note=f"trained {row['steps_done']}/{study.steps} steps (max_minutes); "
+                                                      "rerun to go on")
                 policy = str(run_dir)
                 eval_root = run_dir / "eval"
                 step_tag = f"step{row['steps_done']}"
@@ -621,7 +624,7 @@ def scale_note(results: dict) -> str:
     """One paragraph: the scale the study ran at, and, for the tiny setting, that its numbers
     carry no meaning."""
     sp = results["spec"]
-    trained = [r for r in results["rows"] if r["kind"] == "train" and r["status"] == "ok"]
+    trained = [r for r in results["rows"] if r["kind"] == "train" and r["status"] in ("ok", "partial")]
     steps = sorted({r["steps_done"] for r in trained if r["steps_done"] is not None})
     n_eps = {}
     for r in results["rows"]:
@@ -636,6 +639,9 @@ def scale_note(results: dict) -> str:
             f"{results['wall_s'] / 60:.1f} min (cached runs are not re-timed).")
     if skipped:
         text += f" Skipped (variant not available yet): {', '.join(skipped)}."
+    partial = [r["label"] for r in results["rows"] if r["status"] == "partial"]
+    if partial:
+        text += f" **Not fully trained yet** (max_minutes; rerun to resume): {', '.join(partial)}."
     if errors:
         text += f" **Failed:** {', '.join(errors)} (see the status column)."
     if results["setting"] == "tiny":
@@ -723,13 +729,20 @@ def figure_png(fig) -> bytes:
 
 
 # ---------------------------------------------------------------------------- datasets
-def export_bench_split(mapdata_dir, bench_dir, out_dir) -> dict:
+def export_bench_split(mapdata_dir, bench_dir, out_dir, canvas_hw: tuple[int, int] | None = None) -> dict:
     """npz exports of a MAP-Bench build (``uniwam-sim bench build``): ``bench_train`` (its
     training split), ``bench_eval`` (its evaluation split, held out from training) and
     ``mapdata_rest`` (MAP-Data episodes of the non-benchmark targets: the pool that MAP-Data
-    fractions are drawn from). Existing files are kept; returns the three dirs (None where the
-    split is empty)."""
+    fractions are drawn from), through ``uniwam_sim.mapdata.dataset.export_npz``. With
+    ``canvas_hw`` the frames are stored at the policy's canvas size (resized by
+    ``uniwam_policy.data.obs_canvas``, as the policy resizes the env's images), which keeps large
+    datasets in memory during training. Existing files are kept; returns the three dirs (None
+    where the split is empty)."""
+    import numpy as np
+
     from uniwam_sim.mapdata.dataset import export_npz
+
+    from .data import obs_canvas, save_episode
 
     out = Path(out_dir)
     paths = {}
@@ -738,8 +751,17 @@ def export_bench_split(mapdata_dir, bench_dir, out_dir) -> dict:
         ids = sorted(r["id"] for r in rows)
         d = out / name
         todo = [i for i in ids if not (d / f"{i}.npz").is_file()]
-        if todo:
-            export_npz(mapdata_dir, d, ids=todo)
+        for i in range(0, len(todo), 64):  # in chunks: a killed export keeps what it wrote
+            for p in export_npz(mapdata_dir, d, ids=todo[i:i + 64]):
+                if canvas_hw is None:
+                    continue
+                with np.load(p, allow_pickle=False) as z:
+                    ep = {k: z[k] for k in z.files}
+                if ep["frames"].shape[1:3] != tuple(canvas_hw):
+                    ep["frames"] = np.stack([obs_canvas({"images": {"nav": f}}, "nav", tuple(canvas_hw))
+                                             for f in ep["frames"]])
+                    ep = {k: (str(v) if v.dtype.kind == "U" else v) for k, v in ep.items()}
+                    save_episode(str(p), ep)
         paths[name] = str(d) if ids else None
     return paths
 
@@ -843,14 +865,15 @@ def _env_paths(value, var: str) -> tuple[str, ...]:
     return tuple(p if os.path.isabs(p) else str(repo_root() / p) for p in items)
 
 
-def notebook_data(setting: str, cache, *, mapdata=None, bench=None, demos_npz=None, log=None) -> dict:
+def notebook_data(setting: str, cache, *, mapdata=None, bench=None, demos_npz=None, preset: str = "small",
+                  log=None) -> dict:
     """The datasets of a notebook: ``bench_train``, ``bench_eval``, ``mapdata_rest`` (npz dirs),
     ``demos_npz`` (tuple of npz dirs), ``task`` (a mobile-manipulation task the demos cover) and
     ``bench_meta``. ``tiny``: :func:`prepare_tiny_data` under ``cache/data``. ``full``: the given
     ``mapdata`` (a ``uniwam-sim mapdata`` dir), ``bench`` (its ``uniwam-sim bench build``) and
     ``demos_npz`` (exported labelled demos), each overridden by ``$UNIWAM_MAPDATA``,
     ``$UNIWAM_BENCH``, ``$UNIWAM_DEMOS_NPZ`` (``os.pathsep``-separated for several dirs); the
-    MAP-Bench splits are exported to npz under ``cache/npz-full``."""
+    MAP-Bench splits are exported to npz under ``cache/npz-full`` at ``preset``'s canvas size."""
     cache = Path(cache)
     if setting == "tiny":
         d = prepare_tiny_data(cache / "data", log=log)
@@ -868,7 +891,10 @@ def notebook_data(setting: str, cache, *, mapdata=None, bench=None, demos_npz=No
             "the full setting needs real data: " + ", ".join(missing) + ". Make it with `uniwam-sim mapdata ... --out "
             "MAPDATA`, `uniwam-sim bench build --data MAPDATA --out BENCH`, and per mobile-manipulation task `uniwam-sim "
             "demos --task T ... --out D && uniwam-sim label-eef --data D && uniwam-sim export npz --data D --out D_NPZ`")
-    split = export_bench_split(md[0], bd[0], cache / "npz-full")
+    from .config import get_preset
+
+    hw = get_preset(preset).tokenizer.canvas_hw
+    split = export_bench_split(md[0], bd[0], cache / f"npz-full-{hw[1]}x{hw[0]}", canvas_hw=hw)
     return split | {"demos_npz": demos, "task": MM_TASKS[0], "bench_meta": _read_json(Path(bd[0]) / "meta.json")}
 
 

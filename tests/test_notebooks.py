@@ -80,3 +80,18 @@ def test_notebook_runs_in_tiny_setting(name, nb_env):
     assert any(r["kind"] == "train" and r["status"] == "ok" for r in res["rows"])
     if name == "stream_ablations":
         assert "SR (95% CI)" in markdown  # mobile-manipulation tasks score success
+
+
+@pytest.mark.slow
+def test_tiny_data_splits_are_disjoint_and_export_at_canvas_size(nb_env, tmp_path):
+    import numpy as np
+    from uniwam_policy.experiments import export_bench_split, prepare_tiny_data
+
+    d = prepare_tiny_data(nb_env / "cache" / "data")  # cached by the fixture: returns at once
+    names = {k: {p.name for p in Path(d[k]).glob("*.npz")} for k in ("bench_train", "bench_eval", "mapdata_rest")}
+    assert all(names.values())
+    assert not (names["bench_train"] & names["bench_eval"]) and not (names["mapdata_rest"] & (names["bench_train"] | names["bench_eval"]))
+    assert any(Path(d["demos_npz"]).glob("*.npz"))
+    out = export_bench_split(d["mapdata"], d["bench"], tmp_path, canvas_hw=(80, 96))
+    with np.load(next(Path(out["bench_train"]).glob("*.npz"))) as z:
+        assert z["frames"].shape[1:] == (80, 96, 3) and str(z["stream"]) == "nav"

@@ -220,3 +220,26 @@ def test_plot_results_both_layouts():
     res["rows"][0]["mapdata_fraction"] = 0.5
     fig = ex.plot_results(res, x="fraction")
     assert fig.axes[0].get_xlabel().startswith("MAP-Data")
+
+
+def test_an_unfinished_training_resumes_in_its_dir(tmp_path, episode_dir, fake_eval, monkeypatch):
+    import uniwam_policy.train as train
+
+    real, calls = train.main, []
+
+    def stop_early(argv):  # the first call stops at step 1, as --max-minutes would
+        calls.append(list(argv))
+        if len(calls) == 1:
+            argv = [("1" if prev == "--steps" else a) for prev, a in zip([None, *argv[:-1]], argv, strict=True)]
+        return real(argv)
+
+    monkeypatch.setattr(train, "main", stop_early)
+    study = Study("t", arms=(Arm("base"),), preset="tiny", data=(episode_dir,), steps=2, tokenizer_steps=1,
+                  batch_size=2, tasks=("map-nav",), episodes=1, setting="tiny")
+    first = ex.run_study(study, tmp_path / "out", log=lambda m: None)["rows"][0]
+    assert first["status"] == "partial" and first["steps_done"] == 1 and "1/2" in ex.results_table(
+        ex.load_results(tmp_path / "out"))
+    second = ex.run_study(study, tmp_path / "out", log=lambda m: None)["rows"][0]
+    assert len(calls) == 2 and second["run_dir"] == first["run_dir"]
+    assert second["status"] == "ok" and second["steps_done"] == 2
+    assert len(fake_eval) == 2  # scored again at the new step
