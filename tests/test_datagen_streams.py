@@ -91,6 +91,8 @@ def test_exported_canvases_equal_obs_canvas_of_the_replayed_env(mm):
             np.testing.assert_array_equal(manip["frames"][t], obs_canvas(obs, "manip", (H, W)))
             np.testing.assert_array_equal(nav["frames"][t], obs_canvas(obs, "nav", (H, W)))
             np.testing.assert_allclose(manip["state"][t], obs["state"], atol=1e-6)
+            # the exported extrinsic is the one a base-frame policy reads from the observation
+            np.testing.assert_allclose(manip["T_base_cam"][t], obs["T_base_cam"], atol=1e-5)
             checked += 1
     finally:
         env.close()

@@ -154,7 +154,10 @@ def episode_arrays(path, canvas_hw: tuple[int, int] | None = None, *, sha256: st
     for w in wins:
         if w.stream == "manip" and w.active:
             active[w.start:w.end] = True
-    out = {"eef": eef, "arm_mask": np.array([i < A for i in range(2)]), "tracks": z["tracks"],
+    # main camera in the robot root (base) frame, per tick: what a base-frame policy variant
+    # (uniwam_policy.variants "eef_base") uses to move its targets in and out of the camera frame
+    T_base_cam = np.array([t["T_ref_cam"] for t in ticks], np.float32)  # (T, 4, 4)
+    out = {"eef": eef, "arm_mask": np.array([i < A for i in range(2)]), "tracks": z["tracks"], "T_base_cam": T_base_cam,
            "track_vis": z["track_vis"], "state": state, "instruction": meta["instruction"], "active": active,
            "base_pose": base, "meta": meta, "windows": [w.to_dict() for w in wins],
            "phase": np.array([t.get("phase", "") for t in ticks]), "canvas_hw": hw, "nav": None}
@@ -190,7 +193,8 @@ def export_npz(data_dir, out_dir, canvas_hw: tuple[int, int] | None = None) -> l
     paths = []
     for row in _rows(data_dir):
         a = episode_arrays(data_dir / row["path"], canvas_hw, sha256=row.get("sha256"))
-        ep = {k: a[k] for k in ("frames", "eef", "arm_mask", "tracks", "track_vis", "state", "instruction", "active")}
+        ep = {k: a[k] for k in ("frames", "eef", "arm_mask", "tracks", "track_vis", "state", "instruction", "active",
+                                "T_base_cam")}
         ep["stream"] = "manip"
         (out_dir / f"{row['id']}.npz").unlink(missing_ok=True)  # the single-stream name of earlier exports
         p = out_dir / f"{row['id']}.manip.npz"
