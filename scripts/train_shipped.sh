@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Recipe of the shipped UniWAM checkpoint (checkpoints/uniwam-small-mapnav, see its README.md).
-# Runs on one GPU machine in about 9 minutes: MAP-Data generation on the CPUs (multi-room and
+# Runs on one GPU machine in about 7.5 minutes (H100: 99 s generation, 22 s export, 4 min training): MAP-Data generation on the CPUs (multi-room and
 # single-room procedural scenes, seeds disjoint from the map-nav evaluation split), export to npz
 # at the small preset's canvas, UniWAM `small` training on the GPU for a fixed wall-clock
 # budget, and a bf16 export of the weights to $OUT/ckpt. Knobs are environment variables (below);
@@ -9,15 +9,16 @@ set -uo pipefail
 OUT=${OUT:-/tmp/ship_out}; mkdir -p "$OUT"
 source scripts/device_env.sh || exit 1
 export WORK=${WORK:-/tmp/ship} OUT; mkdir -p "$WORK"
-SCENES=${SCENES:-15}        # per generator run (two runs: multi-room and single-room scenes)
-EPT=${EPT:-4}              # episodes per target (3 targets per scene)
-WORKERS=${WORKERS:-7}       # per generator run
+SCENES=${SCENES:-}          # scenes per generator run (default: 14, 14, 20, 20 as shipped)
+EPT=${EPT:-4}               # episodes per target (3 targets per scene)
+WORKERS=${WORKERS:-4}       # per generator run (four runs side by side)
 GEN_S=${GEN_S:-190}         # generation wall-clock cap (finished episodes are kept, resumable)
-STEPS=${STEPS:-4000}; TRAIN_MIN=${TRAIN_MIN:-4.0}; DEVICE=${DEVICE:-cuda}; TOK_STEPS=${TOK_STEPS:-1000}
+STEPS=${STEPS:-8500}; TRAIN_MIN=${TRAIN_MIN:-4.0}; DEVICE=${DEVICE:-cuda}; TOK_STEPS=${TOK_STEPS:-1000}
 t0=$(date +%s)
-for spec in "multi:1000:" "single:2000:--rooms 1"; do
-  IFS=: read name seed extra <<< "$spec"
-  timeout -s INT "$GEN_S" $PY -m uniwam_sim.cli mapdata --scenes "$SCENES" --targets-per-scene 3 \
+# name:seed:scenes:extra flags -- multi-room and single-room procedural scenes, two seeds each
+for spec in "multi:1000:14:" "single:2000:14:--rooms 1" "multi2:3000:20:" "single2:4000:20:--rooms 1"; do
+  IFS=: read name seed sc extra <<< "$spec"
+  timeout -s INT "$GEN_S" $PY -m uniwam_sim.cli mapdata --scenes "${SCENES:-$sc}" --targets-per-scene 3 \
     --episodes-per-target "$EPT" --seed "$seed" --workers "$WORKERS" $extra --out "$WORK/md_$name" --quiet \
     > "$WORK/gen_$name.log" 2>&1 &
 done
@@ -40,6 +41,14 @@ def one(args):
     ep = load_episode(Path(src) / row["path"])
     # the same resize obs_canvas applies to the env's images at inference
     ep["frames"] = np.stack([_resize(f, H, W) for f in ep["frames"]])
+    # The robot stays at the MAP once it arrives: append that rest (last frame and labels
+    # repeated; the scene is static) so windows near the end teach the near-zero chunk the stop
+    # rule waits for, instead of ending in masked padding.
+    tail = int(os.environ.get("STOP_TAIL", "24"))
+    for k in ("frames", "base_pose", "state", "bbox", "bbox_valid", "map_uv", "map_uv_valid"):
+        v = ep[k]
+        ep[k] = np.concatenate([v, np.repeat(v[-1:], tail, axis=0)])
+    ep["state"][-tail:, -2:] = 0.0  # a mobile robot's state ends with its body velocity (v, omega)
     save_episode(str(dst), ep)
     return len(ep["frames"])
 
