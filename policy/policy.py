@@ -61,6 +61,8 @@ class UniWAMPolicy:
             raise ValueError(f"streams must be a non-empty subset of {STREAMS}, got {streams}")
         self.streams = [s for s in ("nav", "manip") if s in streams]
         self.device = torch.device(device)
+        if self.device.type == "cpu":
+            torch.set_flush_denormal(True)  # denormal activations slow CPU kernels (~20 % here)
         self.model = model.to(self.device).eval()
         self.tokenizer = tokenizer.to(self.device).eval()
         self.stats, self.seed = stats, int(seed)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -173,6 +174,20 @@ def _make_env(cfg: EvalConfig, policy):
                 privileged=bool(policy.metadata.get("privileged")), **cfg.env_kwargs)
 
 
+def _limit_cpu_threads(cfg: EvalConfig) -> None:
+    """Give a CPU policy at most its share of the cores, unless the user set OMP_NUM_THREADS.
+
+    Each worker steps MuJoCo, renders and runs the policy in turn; more torch threads than its
+    share make OpenMP spin against the renderer and the other workers (UniWAM small, one chunk,
+    on a loaded 2-core VM: 8.5 s with 2 threads, 0.55 s with 1).
+    """
+    if cfg.device != "cpu" or "OMP_NUM_THREADS" in os.environ or "torch" not in sys.modules:
+        return
+    import torch
+
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // (2 * cfg.workers)))
+
+
 def _worker_init(cfg: EvalConfig) -> None:
     from .policies import resolve
     from .registry import task_streams
@@ -187,6 +202,7 @@ def _worker_init(cfg: EvalConfig) -> None:
         _WORKER.update(cfg=cfg, policy=make_expert(env), env=env)
         return
     policy = resolve(cfg.policy, task=cfg.task, device=cfg.device, streams=task_streams(cfg.task, cfg.embodiment))
+    _limit_cpu_threads(cfg)
     _WORKER.update(cfg=cfg, policy=policy, env=_make_env(cfg, policy))
 
 
