@@ -767,7 +767,7 @@ def export_bench_split(mapdata_dir, bench_dir, out_dir, canvas_hw: tuple[int, in
 
 
 def prepare_tiny_data(root, *, task: str = "mm-storage-box", seed: int = 0, image_size=(96, 80), targets: int = 6,
-                      episodes_per_target: int = 2, bench_targets: int = 2, demos: int = 1,
+                      episodes_per_target: int = 2, bench_targets: int = 2, demos: int = 1, demo_range: str | None = "short",
                       progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
     """Small datasets for the ``tiny`` setting, made once and cached under ``root``.
 
@@ -775,8 +775,9 @@ def prepare_tiny_data(root, *, task: str = "mm-storage-box", seed: int = 0, imag
       targets x ``episodes_per_target`` episodes; ``bench``: its MAP-Bench build with
       ``bench_targets`` benchmark targets; ``bench_train`` / ``bench_eval`` / ``mapdata_rest``: npz
       exports (see :func:`export_bench_split`);
-    - ``demos``: ``demos`` scripted demos of the mobile-manipulation ``task`` at ``image_size``,
-      labelled (``label-eef``) and exported to npz as ``demos_npz``.
+    - ``demos``: ``demos`` scripted demos of the mobile-manipulation ``task`` at ``image_size``
+      (starting in the ``demo_range`` distance range: short keeps them quick), labelled
+      (``label-eef``) and exported to npz as ``demos_npz``.
 
     Returns a dict of those paths plus ``task``. A rerun with the same arguments returns at once.
     """
@@ -785,7 +786,8 @@ def prepare_tiny_data(root, *, task: str = "mm-storage-box", seed: int = 0, imag
     log = _log_fn(log)
     root = Path(root).resolve()
     params = {"task": task, "seed": seed, "image_size": list(image_size), "targets": targets,
-              "episodes_per_target": episodes_per_target, "bench_targets": bench_targets, "demos": demos, "version": 1}
+              "episodes_per_target": episodes_per_target, "bench_targets": bench_targets, "demos": demos,
+              "demo_range": demo_range, "version": 1}
     marker = root / "tiny_data.json"
     path_keys = ("mapdata", "bench", "bench_train", "bench_eval", "mapdata_rest", "demos", "demos_npz")
     if marker.is_file():  # paths are stored relative to root, so a copied cache still works
@@ -813,8 +815,8 @@ def prepare_tiny_data(root, *, task: str = "mm-storage-box", seed: int = 0, imag
     paths = {"mapdata": str(md), "bench": str(bench)} | export_bench_split(md, bench, root / "npz")
     demo_dir = root / "demos"
     log(f"tiny data: {demos} demo(s) of {task} -> {demo_dir}")
-    gen_demos(DemoConfig(task=task, episodes=demos, seed=seed, out=str(demo_dir), image_size=tuple(image_size)),
-              progress=progress)
+    gen_demos(DemoConfig(task=task, episodes=demos, seed=seed, out=str(demo_dir), image_size=tuple(image_size),
+                         range=demo_range), progress=progress)
     label_dataset(demo_dir, progress=progress)
     demo_npz = root / "npz" / "demos"
     if not any(demo_npz.glob("*.npz")):
