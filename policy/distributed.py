@@ -23,14 +23,24 @@ Design (issue 8):
   gradient is that of ``sum_global / count_global`` (report: Training Objective). Because that
   all-reduce is a collective, every rank calls ``group_loss`` for every group every step, also
   for a stream it drew no sample of (on a zero-row prediction).
-* **Unused streams stay in the graph.** A rank without rows of stream s computes that stream's
-  prediction as ``head_s(enc_s(zeros(0, H, dim)))`` plus ``0 * (learnable video + action bank
-  of s).sum()`` inside the wrapped module's forward (:class:`StepModule`). Every parameter then
-  receives a (zero) gradient, so DDP runs with ``find_unused_parameters=False`` (no extra
-  graph traversal each step, and no silently skipped all-reduce) and FSDP sees every parameter
-  inside its root forward. When a stream is absent from the *global* batch its parameters'
-  gradients are set to ``None`` after the reduction, as in a 1-process run (AdamW then skips
-  them: no weight decay and no moment decay), so both runs stay identical.
+* **Unused streams stay in the graph.** A rank without rows of stream s adds ``0 * sum`` of
+  every parameter that only rows of s use (:func:`stream_params`, which depends on
+  ``ModelConfig.arch``) inside the wrapped module's forward (:class:`StepModule`). With the
+  per-stream layouts ("mixed", "separate") that stream's prediction is the zero-row
+  ``head_s(enc_s(zeros(0, H, dim_s)))`` plus that term; with the joint layouts ("unified",
+  "concat") every row carries both streams' dims, so the term rides on a present stream's
+  prediction. Arch "separate" has one action expert per stream in every ``MoTLayer``: a
+  forward hook on each layer adds the term of the absent stream's expert to the layer's
+  action output, inside the layer's own forward (where FSDP has its parameters unsharded).
+  Every parameter then receives a (zero) gradient, so DDP runs with
+  ``find_unused_parameters=False`` (no extra graph traversal each step, and no silently
+  skipped all-reduce) and FSDP reduces the same parameters on every rank. When a stream is
+  absent from the *global* batch the :func:`stream_params` gradients are set to ``None``
+  after the reduction, as in a 1-process run (AdamW then skips them: no weight decay and no
+  moment decay), so both runs stay identical.
+* **Variants.** ``--variant NAME`` (``uniwam_policy.variants``) is applied to the preset as in
+  ``train.main``; the objective follows ``model.layout`` (row widths, ``to_row`` for the joint
+  layouts, ``act`` split of each group) exactly like ``objective.training_losses``.
 * **FSDP** is FSDP2 (``torch.distributed.fsdp.fully_shard``, ``reshard_after_forward=True``,
   i.e. FULL_SHARD) applied per ``MoTLayer`` (transformer-layer wrapping) and then to the root.
 * **Checkpoints** stay safetensors + JSON (``uniwam_policy.checkpoint``): the full model and
@@ -58,8 +68,8 @@ from .checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
 from .config import STREAMS, UniWAMConfig, get_preset
 from .data import collate, compute_norm_stats, make_window
 from .flow import group_loss, sample_prefix_len, sample_sigma
-from .model import STREAM_DIMS, UniWAM, pack_order
-from .objective import ACT_SPLIT, encode_batch_video
+from .model import UniWAM, action_layout, pack_order
+from .objective import encode_batch_video
 from .sampler import StreamSampler
 
 __all__ = [
@@ -70,6 +80,7 @@ __all__ = [
     "draw_global_noise",
     "rank_rows",
     "sharded_training_losses",
+    "stream_params",
     "wrap_model",
     "train_distributed",
 ]
@@ -123,19 +134,57 @@ class StepModule(nn.Module):
     def __init__(self, model: UniWAM):
         super().__init__()
         self.model = model
+        # streams this rank has no rows of, during a forward (read by the layer hooks)
+        self._absent: list[str] = []
+        if model.arch == "separate":
+            for layer in model.layers:
+                # prepend: runs before FSDP's post-forward hook reshards the layer
+                layer.register_forward_hook(_keep_expert_hook(self._absent), prepend=True)
 
     def forward(self, counts, lat_cur, noisy, tok_sig, ids, tmask, state, state_valid,
                 noisy_fut, sig_v):
         m = self.model
-        vid, vel = m(counts, lat_cur, noisy, tok_sig, ids, tmask, state, state_valid,
-                     noisy_fut, sig_v)
+        absent = [s for s in STREAMS if counts.get(s, 0) == 0]
+        self._absent[:] = absent
+        try:
+            vid, vel = m(counts, lat_cur, noisy, tok_sig, ids, tmask, state, state_valid,
+                         noisy_fut, sig_v)
+        finally:
+            self._absent.clear()
         H = m.cfg.model.horizon
-        for s in STREAMS:
-            if counts.get(s, 0) == 0:
-                z = lat_cur.new_zeros(0, H, STREAM_DIMS[s])
-                keep = (m.learn_video[s].sum() + m.learn_action[s].sum()) * 0.0
+        lay = m.layout
+        for s in absent:
+            keep = _zero_sum(stream_params(m, s, layers=False))
+            if not lay.joint:
+                z = lat_cur.new_zeros(0, H, lay.row_dim(s))
                 vel[s] = m.action_head[s](m.action_enc[s](z)) + keep  # (0, H, dim_s)
+            else:  # every row holds both streams' dims: ride on a present stream's prediction
+                r = next(iter(vel))
+                vel[r] = vel[r] + keep
         return vid, vel
+
+
+def _zero_sum(params) -> torch.Tensor:
+    """0 * the sum of ``params``: a zero scalar whose graph reaches each of them."""
+    ps = list(params)
+    tot = ps[0].sum()
+    for p in ps[1:]:
+        tot = tot + p.sum()
+    return tot * 0.0
+
+
+def _keep_expert_hook(absent: list[str]):
+    """Forward hook of a ``MoTLayer`` (arch "separate"): the action experts of the streams in
+    ``absent`` (no rows on this rank) join the graph with a zero term on the action output."""
+
+    def hook(layer, args, out):
+        xv, xa, k, v = out
+        if not absent or xa is None:
+            return None
+        keep = _zero_sum(p for s in absent for p in layer.action[s].parameters())
+        return xv, xa + keep, k, v
+
+    return hook
 
 
 # --------------------------------------------------------------------------------------------
@@ -173,6 +222,7 @@ def draw_global_noise(cfg: UniWAMConfig, counts: dict[str, int], generator: torc
     tc, t = cfg.train, cfg.tokenizer
     B = sum(counts.values())
     H = cfg.model.horizon
+    lay = action_layout(cfg)
     lh, lw = t.latent_hw
     fut_shape = (B, t.latent_channels, t.n_latents - 1, lh, lw)
     out = {"sig_v": sample_sigma(B, tc.sigma_k, generator)}
@@ -182,7 +232,7 @@ def draw_global_noise(cfg: UniWAMConfig, counts: dict[str, int], generator: torc
     for s in pack_order():
         n = counts.get(s, 0)
         if n:
-            out[f"eps_{s}"] = torch.randn((n, H, STREAM_DIMS[s]), generator=generator)
+            out[f"eps_{s}"] = torch.randn((n, H, lay.row_dim(s)), generator=generator)
     return out
 
 
@@ -202,9 +252,10 @@ def sharded_training_losses(step_mod: nn.Module, core: UniWAM, tokenizer, batch:
                             cfg: UniWAMConfig, noise: dict, device) -> dict[str, torch.Tensor]:
     """``objective.training_losses`` on this rank's rows with pre-drawn (sliced) noise.
 
-    Same maths, term by term; differences: the noise comes from ``noise`` (see
-    :func:`draw_global_noise`), and ``group_loss`` is called for both streams on every rank
-    (a collective when distributed) even when this rank has no rows of a stream.
+    Same maths, term by term, for every ``ModelConfig`` (``core.layout``); differences: the
+    noise comes from ``noise`` (see :func:`draw_global_noise`), and ``group_loss`` is called
+    for both streams on every rank (a collective when distributed) even when this rank has no
+    rows of a stream.
     """
     tc = cfg.train
     counts = batch["counts"]
@@ -222,20 +273,22 @@ def sharded_training_losses(step_mod: nn.Module, core: UniWAM, tokenizer, batch:
     pos = torch.arange(H, device=device)
     is_prefix = pos[None] < P[:, None]
     tok_sig = torch.where(is_prefix, torch.zeros_like(sig_a)[:, None], sig_a[:, None])
+    lay = core.layout
     noisy, vstar, valid = {}, {}, {}
     off = 0
     for s in pack_order():
         n = counts.get(s, 0)
-        x = batch[f"target_{s}"].to(device)
+        x = lay.to_row(s, batch[f"target_{s}"].to(device))  # (B_s, H, row_dim)
+        v = lay.to_row(s, batch[f"valid_{s}"].to(device))
         if n:
             e = noise[f"eps_{s}"].to(device)
             ts = tok_sig[off: off + n, :, None]
             noisy[s] = (1 - ts) * x + ts * e
             vstar[s] = e - x
-            valid[s] = batch[f"valid_{s}"].to(device) & ~is_prefix[off: off + n, :, None]
+            valid[s] = v & ~is_prefix[off: off + n, :, None]
         else:
-            vstar[s] = x  # (0, H, dim)
-            valid[s] = batch[f"valid_{s}"].to(device)
+            vstar[s] = x  # (0, H, row_dim)
+            valid[s] = v
         off += n
     ids, tmask = core.text.tokenize(batch["instruction"])
     vid, vel = step_mod(counts, lat_cur, noisy, tok_sig, ids.to(device), tmask.to(device),
@@ -246,9 +299,16 @@ def sharded_training_losses(step_mod: nn.Module, core: UniWAM, tokenizer, batch:
     tv = v_star_v.permute(0, 2, 3, 4, 1).reshape(B, Lf * h * w, C)
     mv = batch["video_valid"].to(device)[:, :, None, None].expand(B, Lf, h * w, C)
     out = {"video": group_loss(pv, tv, mv.reshape(B, Lf * h * w, C))[0]}
-    for s in ("nav", "manip"):
-        k = ACT_SPLIT[s]
-        p, t, m = vel[s].float(), vstar[s], valid[s]
+    for s in STREAMS:
+        k = lay.act[s]
+        if not lay.joint:  # StepModule gives a (0, H, dim_s) prediction of an absent stream
+            p, t, m = vel[s].float(), vstar[s], valid[s]
+        else:  # the dims of stream s in every row of this rank (other stream's rows: invalid)
+            rows = [r for r in pack_order() if r in vel]
+            o, d = lay.offset(rows[0], s), lay.dim(s)
+            p = torch.cat([vel[r][..., o: o + d].float() for r in rows], 0)
+            t = torch.cat([vstar[r][..., o: o + d] for r in rows], 0)
+            m = torch.cat([valid[r][..., o: o + d] for r in rows], 0)
         out[f"{s}_act"] = group_loss(p[..., :k], t[..., :k], m[..., :k])[0]
         out[f"{s}_aux"] = group_loss(p[..., k:], t[..., k:], m[..., k:])[0]
     out["loss"] = (tc.lambda_video * out["video"]
@@ -258,10 +318,26 @@ def sharded_training_losses(step_mod: nn.Module, core: UniWAM, tokenizer, batch:
     return out
 
 
-def stream_params(core: UniWAM, s: str) -> list[nn.Parameter]:
-    """Parameters that only rows of stream ``s`` use."""
-    return [*core.action_enc[s].parameters(), *core.action_head[s].parameters(),
-            core.learn_video[s], core.learn_action[s]]
+def stream_params(core: UniWAM, s: str, layers: bool = True) -> list[nn.Parameter]:
+    """Parameters that only rows of stream ``s`` use (a 1-process step without such rows
+    leaves exactly these without gradient). ``layers=False``: without the per-stream action
+    experts inside each ``MoTLayer`` (arch "separate").
+
+    - every arch: the learnable video tokens of s;
+    - "mixed", "separate", "concat": the learnable action tokens of s ("unified" has one bank);
+    - "mixed", "separate": the encoder and head of s ("concat" runs both on every row);
+    - "separate": s's action DiT: positions, time MLP, output modulation, layer experts.
+    """
+    ps = [core.learn_video[s]]
+    if s in core.learn_action:
+        ps.append(core.learn_action[s])
+    if not core.layout.joint:
+        ps += [*core.action_enc[s].parameters(), *core.action_head[s].parameters()]
+    if core.arch == "separate":
+        ps += [core.action_pos[s], core.action_out_mod[s], *core.action_time[s].parameters()]
+        if layers:
+            ps += [p for layer in core.layers for p in layer.action[s].parameters()]
+    return ps
 
 
 # --------------------------------------------------------------------------------------------
@@ -429,7 +505,8 @@ def train_distributed(args) -> int:
         resumed = has_checkpoint(args.out)
         dist.barrier()  # every rank has looked before rank 0 writes anything
         state = {"step": 0, "seed": args.seed, "preset": args.preset,
-                 "tokenizer_trained": False}
+                 "tokenizer_trained": False,
+                 "variants": list(getattr(args, "variant", []))}
         if resumed:
             with open(os.path.join(args.out, "train_state.json")) as f:
                 state = json.load(f)
@@ -442,7 +519,9 @@ def train_distributed(args) -> int:
         elif resumed:
             core, tokenizer, cfg, stats, state = load_checkpoint(args.out, "cpu")
         else:
-            cfg = get_preset(args.preset)
+            from .variants import apply as apply_variants
+
+            cfg = apply_variants(get_preset(args.preset), *state["variants"])
         if resumed and state.get("preset") not in (None, args.preset) and env.is_main:
             print(f"note: resuming a {state['preset']!r} checkpoint from {args.out} "
                   f"(ignoring --preset {args.preset})", file=sys.stderr)
