@@ -729,20 +729,19 @@ def figure_png(fig) -> bytes:
 
 
 # ---------------------------------------------------------------------------- datasets
-def export_bench_split(mapdata_dir, bench_dir, out_dir, canvas_hw: tuple[int, int] | None = None) -> dict:
+def export_bench_split(mapdata_dir, bench_dir, out_dir, canvas_hw: tuple[int, int] | None = None,
+                       rest_frames: int = 24) -> dict:
     """npz exports of a MAP-Bench build (``uniwam-sim bench build``): ``bench_train`` (its
     training split), ``bench_eval`` (its evaluation split, held out from training) and
     ``mapdata_rest`` (MAP-Data episodes of the non-benchmark targets: the pool that MAP-Data
     fractions are drawn from), through ``uniwam_sim.mapdata.dataset.export_npz``. With
     ``canvas_hw`` the frames are stored at the policy's canvas size (resized by
     ``uniwam_policy.data.obs_canvas``, as the policy resizes the env's images), which keeps large
-    datasets in memory during training. Existing files are kept; returns the three dirs (None
-    where the split is empty)."""
-    import numpy as np
-
+    datasets in memory during training; ``rest_frames`` of rest at the MAP follow each episode
+    (so the model sees the near-zero chunks the stop rule waits for; the shipped checkpoint's
+    recipe uses 24). Existing files are kept; returns the three dirs (None where the split is
+    empty)."""
     from uniwam_sim.mapdata.dataset import export_npz
-
-    from .data import obs_canvas, save_episode
 
     out = Path(out_dir)
     paths = {}
@@ -752,16 +751,7 @@ def export_bench_split(mapdata_dir, bench_dir, out_dir, canvas_hw: tuple[int, in
         d = out / name
         todo = [i for i in ids if not (d / f"{i}.npz").is_file()]
         for i in range(0, len(todo), 64):  # in chunks: a killed export keeps what it wrote
-            for p in export_npz(mapdata_dir, d, ids=todo[i:i + 64]):
-                if canvas_hw is None:
-                    continue
-                with np.load(p, allow_pickle=False) as z:
-                    ep = {k: z[k] for k in z.files}
-                if ep["frames"].shape[1:3] != tuple(canvas_hw):
-                    ep["frames"] = np.stack([obs_canvas({"images": {"nav": f}}, "nav", tuple(canvas_hw))
-                                             for f in ep["frames"]])
-                    ep = {k: (str(v) if v.dtype.kind == "U" else v) for k, v in ep.items()}
-                    save_episode(str(p), ep)
+            export_npz(mapdata_dir, d, ids=todo[i:i + 64], canvas_hw=canvas_hw, rest_frames=rest_frames)
         paths[name] = str(d) if ids else None
     return paths
 
@@ -787,7 +777,7 @@ def prepare_tiny_data(root, *, task: str = "mm-storage-box", seed: int = 0, imag
     root = Path(root).resolve()
     params = {"task": task, "seed": seed, "image_size": list(image_size), "targets": targets,
               "episodes_per_target": episodes_per_target, "bench_targets": bench_targets, "demos": demos,
-              "demo_range": demo_range, "version": 1}
+              "demo_range": demo_range, "version": 2}
     marker = root / "tiny_data.json"
     path_keys = ("mapdata", "bench", "bench_train", "bench_eval", "mapdata_rest", "demos", "demos_npz")
     if marker.is_file():  # paths are stored relative to root, so a copied cache still works

@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uniwam-sim train", description=__doc__.split("\n")[0])
     p.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     p.add_argument("--data", action="append", required=True,
-                   help="episode dir of *.npz (repeatable), or synthetic[:NAV:MANIP:T]")
+                   help="episode dir of *.npz, optionally DIR:WEIGHT (the source weight alpha_d of "
+                        "the sampling equation, default 1; repeatable), or synthetic[:NAV:MANIP:T]")
     p.add_argument("--steps", type=int, required=True, help="total policy steps (absolute)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
@@ -83,8 +84,23 @@ def load_sources(specs: list[str], cfg: UniWAMConfig, seed: int) -> list:
             eps = synthetic_episodes(n_nav, n_manip, T, seed=seed, hw=cfg.tokenizer.canvas_hw)
             out.append(InMemorySource(eps, name="synthetic"))
         else:
-            out.append(from_directory(spec))
+            path, weight = _split_weight(spec)
+            out.append(from_directory(path, weight=weight))
     return out
+
+
+def _split_weight(spec: str) -> tuple[str, float]:
+    """``DIR[:WEIGHT]`` -> (DIR, WEIGHT); a directory whose name holds ':' still works as is."""
+    head, sep, tail = spec.rpartition(":")
+    if not sep or os.path.isdir(spec):
+        return spec, 1.0
+    try:
+        weight = float(tail)
+    except ValueError:
+        return spec, 1.0
+    if not weight > 0 or not math.isfinite(weight):
+        raise ValueError(f"bad --data weight in {spec!r}: must be a finite number > 0")
+    return head, weight
 
 
 def lr_at(step: int, total: int, base: float, warmup: int) -> float:

@@ -25,44 +25,20 @@ done
 wait
 echo "generation: $(( $(date +%s) - t0 )) s"; t1=$(date +%s)
 $PY - <<'PY' || exit 1
-import json, os, sys
-from concurrent.futures import ProcessPoolExecutor
+import json, os
 from pathlib import Path
-import numpy as np
 from uniwam_policy.config import get_preset
-from uniwam_policy.data import _resize, save_episode
-from uniwam_sim.mapdata.dataset import _manifest, load_episode
+from uniwam_sim.mapdata.dataset import export_npz
 
-work = Path(os.environ.get("WORK", "/tmp/ship"))
-H, W = get_preset("small").tokenizer.canvas_hw
-
-def one(args):
-    src, row, dst = args
-    ep = load_episode(Path(src) / row["path"])
-    # the same resize obs_canvas applies to the env's images at inference
-    ep["frames"] = np.stack([_resize(f, H, W) for f in ep["frames"]])
-    # The robot stays at the MAP once it arrives: append that rest (last frame and labels
-    # repeated; the scene is static) so windows near the end teach the near-zero chunk the stop
-    # rule waits for, instead of ending in masked padding.
-    tail = int(os.environ.get("STOP_TAIL", "24"))
-    for k in ("frames", "base_pose", "state", "bbox", "bbox_valid", "map_uv", "map_uv_valid"):
-        v = ep[k]
-        ep[k] = np.concatenate([v, np.repeat(v[-1:], tail, axis=0)])
-    ep["state"][-tail:, -2:] = 0.0  # a mobile robot's state ends with its body velocity (v, omega)
-    save_episode(str(dst), ep)
-    return len(ep["frames"])
-
-jobs = []
+work = Path(os.environ["WORK"])
+hw = get_preset("small").tokenizer.canvas_hw
+rest = int(os.environ.get("STOP_TAIL", "24"))  # frames of rest at the MAP after each episode
+by_source = {}
 for d in sorted(work.glob("md_*")):
-    if not (d / "manifest.jsonl").is_file():
-        continue
-    out = work / "npz" / d.name
-    out.mkdir(parents=True, exist_ok=True)
-    jobs += [(str(d), r, out / f"{r['id']}.npz") for r in _manifest(d)]
-with ProcessPoolExecutor(min(16, os.cpu_count())) as pool:
-    frames = list(pool.map(one, jobs, chunksize=4))
-summary = {"episodes": len(jobs), "frames": int(sum(frames)),
-           "by_source": {d.name: sum(1 for j in jobs if Path(j[0]).name == d.name) for d in work.glob("md_*")}}
+    if (d / "manifest.jsonl").is_file():
+        by_source[d.name] = len(export_npz(d, work / "npz" / d.name, canvas_hw=hw, rest_frames=rest,
+                                           workers=min(16, os.cpu_count())))
+summary = {"episodes": sum(by_source.values()), "by_source": by_source, "rest_frames": rest}
 json.dump(summary, open(os.path.join(os.environ["OUT"], "data_summary.json"), "w"), indent=1)
 print("exported", summary)
 PY

@@ -201,3 +201,27 @@ def test_ray_local_matches_local_processes(reference, tmp_path):
     out = tmp_path / "ray"
     generate(CFG, out, progress=False, ray_address="local")
     assert _files(out) == _files(reference)
+
+
+def test_npz_export_at_canvas_with_rest_at_the_map(reference, tmp_path):
+    from uniwam_policy.data import from_directory, obs_canvas, window_targets
+
+    from uniwam_sim.mapdata.dataset import export_npz, load_episode
+
+    rows = sorted(json.loads(x)["id"] for x in (reference / "manifest.jsonl").read_text().splitlines() if x.strip())
+    paths = export_npz(reference, tmp_path / "rest", ids=rows[:2], canvas_hw=(32, 40), rest_frames=5, workers=2)
+    assert [p.stem for p in paths] == rows[:2]
+    ep = from_directory(str(tmp_path / "rest"))[0]
+    manifest = [json.loads(x) for x in (reference / "manifest.jsonl").read_text().splitlines() if x.strip()]
+    raw = load_episode(reference / next(r["path"] for r in manifest if r["id"] == rows[0]))
+    T = len(raw["frames"])
+    assert ep["frames"].shape == (T + 5, 32, 40, 3)
+    np.testing.assert_array_equal(ep["frames"][0], obs_canvas({"images": {"nav": raw["frames"][0]}}, "nav", (32, 40)))
+    np.testing.assert_array_equal(ep["frames"][-1], ep["frames"][T - 1])  # the rest repeats the arrival
+    np.testing.assert_array_equal(ep["base_pose"][T:], np.repeat(raw["base_pose"][-1:], 5, axis=0))
+    assert np.all(ep["state"][T:, -2:] == 0)  # body velocity at rest
+    # a window starting at arrival now supervises a (near-)zero chunk instead of masked padding
+    tgt, val = window_targets(ep, T - 1, 4)
+    assert val[:, 0].all() and np.abs(tgt[:, :3]).max() < 1e-6
+    with pytest.raises(ValueError, match="rest_frames"):
+        export_npz(reference, tmp_path / "bad", rest_frames=-1)

@@ -61,3 +61,44 @@ def test_checkpoint_loads_without_pickle(runs, monkeypatch):
     model, tok, cfg, stats, state = load_checkpoint(a)
     assert state["step"] == 4 and cfg.name == "tiny"
     assert set(stats.q01) == {"nav", "manip", "state"}
+
+
+def test_data_weight_spec(tmp_path):
+    from uniwam_policy.train import _split_weight
+
+    (tmp_path / "odd:name").mkdir()
+    assert _split_weight(str(tmp_path / "d")) == (str(tmp_path / "d"), 1.0)
+    assert _split_weight(str(tmp_path / "d") + ":0.7") == (str(tmp_path / "d"), 0.7)
+    assert _split_weight(str(tmp_path / "odd:name")) == (str(tmp_path / "odd:name"), 1.0)
+    with pytest.raises(ValueError, match="weight"):
+        _split_weight(str(tmp_path / "d") + ":-1")
+
+
+def test_max_minutes_stops_early_with_a_checkpoint(tmp_path):
+    out = str(tmp_path / "budget")
+    # a budget of ~0 s: the first step passes it, is logged and checkpointed, then training stops
+    assert main(ARGS + ["--steps", "50", "--out", out, "--max-minutes", "1e-6"]) == 0
+    state = json.load(open(os.path.join(out, "train_state.json")))
+    assert state["step"] == 1
+    rows = [json.loads(x) for x in open(os.path.join(out, "train_log.jsonl"))]
+    assert rows[-1]["step"] == 1
+    with pytest.raises(ValueError, match="max-minutes"):
+        main(ARGS + ["--steps", "2", "--out", out, "--max-minutes", "0"])
+
+
+def test_export_checkpoint_bf16_loads_close_to_fp32(runs, tmp_path):
+    from uniwam_policy.checkpoint import export_checkpoint
+
+    a = runs[0]
+    info = export_checkpoint(a, str(tmp_path / "ship"))
+    fp32 = os.path.getsize(os.path.join(a, "model.safetensors"))
+    assert info["bytes"] < 0.6 * fp32  # bf16 halves the floating weights
+    assert not os.path.exists(tmp_path / "ship" / "optimizer.safetensors")
+    m32, *_ = load_checkpoint(a)
+    m16, _, _, _, state = load_checkpoint(str(tmp_path / "ship"))
+    assert state["exported_dtype"] == "bfloat16"
+    for (k, p), q in zip(m32.state_dict().items(), m16.state_dict().values(), strict=True):
+        assert q.dtype == p.dtype, k  # cast back to the model's dtype on load
+        torch.testing.assert_close(q, p, atol=2e-2, rtol=1e-2)
+    with pytest.raises(ValueError, match="differ"):
+        export_checkpoint(a, a)

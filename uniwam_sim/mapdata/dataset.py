@@ -118,20 +118,51 @@ class MapDataWindows:
         }
 
 
-def export_npz(data_dir, out_dir, ids=None) -> list[Path]:
-    """One ``<id>.npz`` per episode (policy data contract); returns the written paths."""
+def _export_one(job) -> Path:
+    src, out, eid, canvas_hw, rest_frames = job
+    ep = load_episode(src)
+    if canvas_hw is not None:
+        from uniwam_policy.data import obs_canvas  # the resize the policy applies to env images
+
+        ep["frames"] = np.stack([obs_canvas({"images": {"nav": f}}, "nav", tuple(canvas_hw)) for f in ep["frames"]])
+    if rest_frames:
+        # The robot stays at the MAP once it arrives: repeat the last frame and labels (the scene
+        # is static) so windows near the end supervise the near-zero chunk the stop rule waits
+        # for instead of ending in masked padding. The state's body velocity (v, omega; its
+        # last two entries on a mobile robot) is zero at rest.
+        for k in ("frames", "base_pose", "state", "bbox", "bbox_valid", "map_uv", "map_uv_valid"):
+            ep[k] = np.concatenate([ep[k], np.repeat(ep[k][-1:], rest_frames, axis=0)])
+        ep["state"][-rest_frames:, -2:] = 0.0
+    p = out / f"{eid}.npz"
+    tmp = out / f"{eid}.tmp.npz"
+    np.savez_compressed(tmp, **{k: (np.array(v) if isinstance(v, str) else v) for k, v in ep.items()})
+    tmp.replace(p)
+    return p
+
+
+def export_npz(data_dir, out_dir, ids=None, *, canvas_hw: tuple[int, int] | None = None, rest_frames: int = 0,
+               workers: int = 1) -> list[Path]:
+    """One ``<id>.npz`` per episode (policy data contract); returns the written paths.
+
+    ``canvas_hw`` (H, W) stores frames at the policy's canvas (the resize ``obs_canvas`` applies
+    to the env's images at inference), ``rest_frames`` appends that many frames of rest at the
+    MAP, ``workers`` exports in that many processes. Files are written atomically.
+    """
+    if not isinstance(rest_frames, int) or rest_frames < 0:
+        raise ValueError(f"rest_frames must be an int >= 0; got {rest_frames!r}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1; got {workers!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = _manifest(data_dir)
     if ids is not None:
         want = set(ids)
         rows = [r for r in rows if r["id"] in want]
-    paths = []
-    for r in sorted(rows, key=lambda r: r["id"]):
-        ep = load_episode(Path(data_dir) / r["path"])
-        p = out / f"{r['id']}.npz"
-        tmp = out / f"{r['id']}.tmp.npz"
-        np.savez_compressed(tmp, **{k: (np.array(v) if isinstance(v, str) else v) for k, v in ep.items()})
-        tmp.replace(p)
-        paths.append(p)
-    return paths
+    jobs = [(Path(data_dir) / r["path"], out, r["id"], canvas_hw, rest_frames) for r in sorted(rows, key=lambda r: r["id"])]
+    if workers == 1 or len(jobs) < 2:
+        return [_export_one(j) for j in jobs]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+        return list(pool.map(_export_one, jobs, chunksize=4))
