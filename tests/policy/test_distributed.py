@@ -5,12 +5,10 @@ draws no manipulation row works, and training resumes from distributed checkpoin
 
 import json
 import os
-import socket
-import subprocess
-import sys
 
 import pytest
 import torch
+from _torchrun import ARGS, torchrun, train_log
 from safetensors.torch import load_file
 from uniwam_policy.config import get_preset
 from uniwam_policy.data import InMemorySource, collate, compute_norm_stats, synthetic_episodes
@@ -28,29 +26,8 @@ from uniwam_policy.sampler import StreamSampler
 from uniwam_policy.tokenizer import build_tokenizer
 from uniwam_policy.train import main
 
-ARGS = ["--preset", "tiny", "--data", "synthetic:2:2:40", "--seed", "0", "--tokenizer-steps",
-        "3", "--log-every", "1", "--batch-size", "4", "--no-progress"]
 KEYS = ("loss", "video", "nav_act", "nav_aux", "manip_act", "manip_aux")
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _torchrun(out: str, steps: int, *extra: str, nproc: int = 2) -> None:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc),
-           "--master_addr", "127.0.0.1", "--master_port", str(_free_port()),
-           "-m", "uniwam_policy.train", "--distributed", *ARGS, "--steps", str(steps),
-           "--out", out, *extra]
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-
-
-def _log(path: str) -> list[dict]:
-    return [json.loads(x) for x in open(os.path.join(path, "train_log.jsonl"))]
 
 
 @pytest.fixture(scope="module")
@@ -61,11 +38,11 @@ def runs(tmp_path_factory):
     ddp = str(tmp_path_factory.mktemp("ddp"))
     fsdp = str(tmp_path_factory.mktemp("fsdp"))
     assert main(ARGS + ["--steps", "4", "--out", single]) == 0
-    _torchrun(ddp, 2, "--strategy", "ddp")
+    torchrun(ddp, 2, "--strategy", "ddp")
     w2 = load_file(os.path.join(ddp, "model.safetensors"))
-    _torchrun(fsdp, 2, "--strategy", "fsdp")
-    _torchrun(ddp, 4, "--strategy", "fsdp")
-    _torchrun(fsdp, 4, "--strategy", "ddp")
+    torchrun(fsdp, 2, "--strategy", "fsdp")
+    torchrun(ddp, 4, "--strategy", "fsdp")
+    torchrun(fsdp, 4, "--strategy", "ddp")
     return single, ddp, fsdp, w2
 
 
@@ -75,7 +52,7 @@ def _close(a: float, b: float) -> bool:
 
 def test_two_process_ddp_matches_single_process(runs):
     single, ddp, _, w2 = runs
-    ref, got = _log(single), _log(ddp)
+    ref, got = train_log(single), train_log(ddp)
     assert [r["step"] for r in got] == [1, 2, 3, 4]
     for r, g in zip(ref, got, strict=True):
         assert g["world_size"] == 2
@@ -92,7 +69,7 @@ def test_two_process_ddp_matches_single_process(runs):
 
 
 def test_rank_without_manip_rows(runs):
-    got = _log(runs[1])
+    got = train_log(runs[1])
     # rank 0 holds the packed manip rows, so rank 1 had none while the global batch had both
     mixed = [g for g in got if g["n_manip"] and g["rank0_rows"]["manip"] == g["n_manip"]
              and g["n_nav"]]
@@ -102,7 +79,7 @@ def test_rank_without_manip_rows(runs):
 
 def test_fsdp_then_ddp_resume_from_distributed_checkpoint(runs):
     single, _, fsdp, _ = runs
-    ref, got = _log(single), _log(fsdp)
+    ref, got = train_log(single), train_log(fsdp)
     assert [r["step"] for r in got] == [1, 2, 3, 4]
     for r, g in zip(ref, got, strict=True):
         for k in KEYS:

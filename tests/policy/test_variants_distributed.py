@@ -7,12 +7,11 @@ global batch step by step (as tests/policy/test_distributed.py does for the defa
 
 import json
 import os
-import socket
-import subprocess
-import sys
 
 import pytest
 import torch
+from _torchrun import ARGS as BASE_ARGS
+from _torchrun import torchrun, train_log
 from safetensors.torch import load_file
 from uniwam_policy.config import STREAMS, get_preset
 from uniwam_policy.data import fake_batch
@@ -110,34 +109,14 @@ def test_separate_rank_without_a_stream_keeps_its_action_dit(tokenizer):
 # --------------------------------------------------------------------------------------------
 # 2-process gloo runs (the pattern of tests/policy/test_distributed.py)
 # --------------------------------------------------------------------------------------------
-ARGS = ["--preset", "tiny", "--data", "synthetic:2:2:40", "--seed", "0", "--tokenizer-steps",
-        "0", "--log-every", "1", "--batch-size", "4", "--no-progress"]  # tokenizer: stats only
+ARGS = [*BASE_ARGS[:BASE_ARGS.index("--tokenizer-steps") + 1], "0",  # tokenizer: stats only
+        *BASE_ARGS[BASE_ARGS.index("--tokenizer-steps") + 2:]]
 # torchrun runs of each variant (each one resumes the last). Seed 0 packs (manip 2 | nav 2) at
 # steps 1, 2 and 4, so rank 0 has no nav row and rank 1 no manip row, and step 3 has no manip
 # row at all (those parameters get no gradient, as in one process). b_separate: DDP for steps
 # 1-2, then FSDP resumes its checkpoint for steps 3-4 (layer experts kept in the graph under
 # both wrappers); a_unified: DDP for steps 1-3.
 RUNS = {"b_separate": [(2, "ddp"), (4, "fsdp")], "a_unified": [(3, "ddp")]}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _torchrun(out: str, steps: int, *extra: str, nproc: int = 2) -> None:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc),
-           "--master_addr", "127.0.0.1", "--master_port", str(_free_port()),
-           "-m", "uniwam_policy.train", "--distributed", *ARGS, "--steps", str(steps),
-           "--out", out, *extra]
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-
-
-def _log(path: str) -> list[dict]:
-    return [json.loads(x) for x in open(os.path.join(path, "train_log.jsonl"))]
 
 
 def _close(a: float, b: float) -> bool:
@@ -152,8 +131,8 @@ def test_two_process_variant_matches_single_process(variant, tmp_path):
     single, dist = str(tmp_path / "single"), str(tmp_path / "dist")
     assert main(ARGS + ["--variant", variant, "--steps", str(steps), "--out", single]) == 0
     for n, strategy in RUNS[variant]:
-        _torchrun(dist, n, "--strategy", strategy, "--variant", variant)
-    ref, got = _log(single), _log(dist)
+        torchrun(dist, n, "--strategy", strategy, "--variant", variant, args=ARGS)
+    ref, got = train_log(single), train_log(dist)
     assert [r["step"] for r in got] == list(range(1, steps + 1))
     for r, g in zip(ref, got, strict=True):
         assert g["world_size"] == 2
