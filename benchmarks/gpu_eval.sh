@@ -18,7 +18,7 @@ paths = export_npz(".mdata", "/tmp/npz")
 t_export = time.time() - t0
 from uniwam_policy.train import main as train_main
 t1 = time.time()
-rc = train_main(["--preset", "small", "--data", "/tmp/npz", "--steps", os.environ.get("STEPS", "600"), "--seed", "0",
+rc = train_main(["--preset", os.environ.get("PRESET", "medium"), "--data", "/tmp/npz", "--steps", os.environ.get("STEPS", "600"), "--seed", "0",
                  "--out", "/tmp/ckpt", "--device", "cuda", "--tokenizer-steps", "300", "--no-progress"])
 t_train = time.time() - t1
 from uniwam_sim.evaluate import EvalConfig, evaluate
