@@ -64,8 +64,10 @@ class CupPyramidTask(ManipTask):
 
     def sample_layout(self, rng) -> dict:
         pyr = [float(rng.uniform(-0.04, 0.04)), float(rng.uniform(-0.02, 0.02)), 0.0]
-        left = sample_positions(rng, 3, (-0.15, 0.18), (0.2, 0.5), 0.09)
-        right = sample_positions(rng, 3, (-0.15, 0.18), (-0.5, -0.2), 0.09)
+        # x > -0.08: reachable from above (closer to an arm's base the FR3 folds into its joint
+        # limits, as in the tube task).
+        left = sample_positions(rng, 3, (-0.08, 0.18), (0.2, 0.5), 0.09)
+        right = sample_positions(rng, 3, (-0.08, 0.18), (-0.5, -0.2), 0.09)
         props = {f"cup_{i}": [x, y, 0.0] for i, (x, y) in enumerate(left + right)}
         return {"props": props, "fixtures": {"pyramid": pyr}}
 
@@ -105,7 +107,9 @@ class CupPyramidTask(ManipTask):
         for name, arm, k in assign:
             place = self.work_point(env, *slots[k])
             # Fingers open across the row (grasp yaw 90 deg), so they never touch the neighbours.
-            steps.append(PickPlace(name, arm, place, place_yaw=0.0, clearance=0.07, release_dz=0.003, descend_speed=0.08,
+            # Travel with the carried cup's bottom 3 cm above the cups already standing in the
+            # target row (grasped at mid-height: clearance = cup height + margin).
+            steps.append(PickPlace(name, arm, place, place_yaw=0.0, clearance=2 * self.hh + 0.03, release_dz=0.003, descend_speed=0.08,
                                    grasp_yaw=math.pi / 2))
         return steps
 
