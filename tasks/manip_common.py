@@ -299,6 +299,19 @@ class ManipTask:
         y = 0.22 if arm == 0 else -0.22
         return geo.make_T(top_down_R(0.0, self.work_T(env)), self.work_point(env, 0.0, y, 0.14))
 
+    def reach_tilt(self, env, d: float, dz: float) -> float:
+        """Tilt [rad] a top-down gripper needs, leaning away from the arm, to reach a TCP at
+        horizontal distance ``d`` from the arm's first-joint axis and ``dz`` above the shoulder
+        [m]; 0 on fixed robots.
+
+        The Cobot Magic's Pipers sit ~0.1 m above the table, about 0.3 m behind its front edge:
+        straight down they reach ``0.388 - 0.7 dz`` m (fit to exact IK over MAP stand-offs
+        0.42-0.50 m and table heights 0.72-0.76 m); farther out they get there leaning ~5 deg
+        per 2 cm (wrist joint 5 stops at +-70 deg). The rule leans 5 deg early."""
+        if not env.embodiment.is_mobile:
+            return 0.0
+        return math.radians(float(np.clip(250.0 * (d - (0.388 - 0.7 * dz)) + 5.0, 0.0, 30.0)))
+
     def work_T(self, env) -> np.ndarray:
         return env.episode["T_world_work"]
 

@@ -108,7 +108,7 @@ class _MobileSort(MobileMixin, SortTask):
     pass
 
 
-def _mm_sort(name, bins, templates, counts, instructions, region=((0.03, 0.15), (-0.4, 0.4)), handover=(0.08, 0.0)):
+def _mm_sort(name, bins, templates, counts, instructions, region=((0.03, 0.15), (-0.4, 0.4)), handover=(0.05, 0.0)):
     t = _MobileSort(name, "cobot_magic", bins, templates, counts, region, instructions, max_ticks=15 * 120, handover=handover)
     return t
 
@@ -162,7 +162,8 @@ class PourTask(MobileMixin, ManipTask):
     n_particles = 16
     fraction = 0.6
     particle_r = 0.006
-    tilt = 1.7  # cup tilt about the EEF x axis [rad]
+    particle_friction = (1.2, 0.002, 0.0001)  # sliding as the props; torsional for a 6 mm bead
+    roll = 2.0  # wrist roll of the pour [rad] (the Piper's last joint turns +-2.09)
     instructions = (
         "Go to the table and pour the water into the cup.",
         "Drive to the table and pour from the pitcher cup into the blue cup.",
@@ -172,7 +173,9 @@ class PourTask(MobileMixin, ManipTask):
     )
 
     def sample_layout(self, rng) -> dict:
-        src, dst = sample_positions(rng, 2, (0.05, 0.12), (0.06, 0.4), 0.12)
+        # 15-24 cm into the table: the Piper reaches a cup there from the side (near the edge it
+        # can only come from above, and a top-down grasp cannot pour).
+        src, dst = sample_positions(rng, 2, (0.15, 0.24), (0.06, 0.4), 0.12)
         return {"props": {"source": [*src, 0.0], "target": [*dst, 0.0]}, "fixtures": {}}
 
     def props(self, layout) -> list[Prop]:
@@ -183,6 +186,14 @@ class PourTask(MobileMixin, ManipTask):
         super()._add_all(spec, layout, T_world_work)
         for k in range(self.n_particles):
             add_prop(spec.worldbody, Prop(f"particle_{k}", "sphere", (self.particle_r,), "clear", 0.002, "particle"))
+            # The props' torsional friction (0.05 m, a 5 cm contact patch: it keeps grasped props
+            # from spinning in the fingers) would lock 6 mm beads against each other and the
+            # cup, so the pile jams and does not run out of a cup tilted the ~105 deg a Piper
+            # wrist can roll. The beads get a patch to their size, and their own friction rules
+            # their contacts (priority above the props').
+            g = spec.geom(f"particle_{k}/g")
+            g.friction = list(self.particle_friction)
+            g.priority = 3
 
     def initialize(self, env, episode) -> None:
         super().initialize(env, episode)
@@ -217,4 +228,4 @@ class PourTask(MobileMixin, ManipTask):
         tgt = self.prop_T(env, "target")[:3, 3] + [0, 0, self.prop_spec("target").half_height]
         src = env.episode["layout"]["props"]["source"]
         rest = self.work_point(env, src[0], src[1], self.prop_spec("source").half_height + 0.002)
-        return [Pour("source", 0, tgt, rest, tilt=self.tilt, height=0.03)]
+        return [Pour("source", 0, tgt, rest, roll=self.roll)]

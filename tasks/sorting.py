@@ -127,12 +127,17 @@ class SortTask(ManipTask):
             b = self.bin_of(prop.kind)
             k = slots.get(b.name, 0)
             slots[b.name] = k + 1
-            # Slots on a 2 x 2 grid; on the Cobot Magic (70 mm stroke, small trays) two slots
-            # along the tray's x axis, centred in y, so the open fingers (along y) clear the walls.
-            sx = (k % 2 - 0.5) * b.half[0]
             if env.embodiment.is_mobile:
+                # Cobot Magic (70 mm stroke, small trays): two slots along the tray's x axis,
+                # centred in y, so the open fingers (along y) clear the walls. Spaced so that the
+                # gaps prop-wall, prop-prop and prop-wall are equal (for two props of this size):
+                # 4 mm for 4 cm cubes in a 10 cm tray (at +-half/2 the far cube had 1 mm to the
+                # wall and landed on it).
+                inner = b.half[0] - 0.004  # to the wall's inner face
+                sx = (k % 2 - 0.5) * 2 * (inner + prop.size[0]) / 3  # size[0]: half x extent / radius
                 sy = 0.0 if k < 2 else ((k // 2) % 2 - 0.5) * 0.9 * b.half[1]
-            else:
+            else:  # slots on a 2 x 2 grid
+                sx = (k % 2 - 0.5) * b.half[0]
                 sy = ((k // 2) % 2 - 0.5) * b.half[1]
             bx, by, byaw = layout["fixtures"][b.name]
             c, s = math.cos(byaw), math.sin(byaw)
@@ -140,10 +145,21 @@ class SortTask(ManipTask):
             place = self.work_point(env, px, py, 0.008 + prop.half_height)
             arm = self._arm_for(env, layout["props"][n][1])
             dest = self._arm_for(env, py)
-            if dest != arm and self.handover is not None:  # hand over through the middle spot
+            if dest != arm and self.handover is not None:
+                # Hand over through the spot in the middle: the giving arm sets the prop down
+                # there, the other arm picks it up. Straight above the spot is out of a Piper's
+                # reach at travel height, so each arm comes down to it at 45 deg from its own
+                # side, fingers opening along x (across the approach): wrist yaw -90 deg on the
+                # left arm, +90 deg on the right (the other way round is past the last joint's
+                # range). The prop is set down turned the same way, so a rectangular box is then
+                # picked across its narrow side.
                 mid = self.work_point(env, *self.handover, prop.half_height)
-                steps.append(PickPlace(n, arm, mid, place_yaw=0.0, clearance=0.06))
-                arm = dest
+                side = lambda a: (0.0, 1.0 if a == 0 else -1.0)  # noqa: E731
+                wrist = lambda a: -math.pi / 2 if a == 0 else math.pi / 2  # noqa: E731
+                steps.append(PickPlace(n, arm, mid, drop_yaw=wrist(arm), clearance=0.06, place_from=side(arm)))
+                steps.append(PickPlace(n, dest, place, drop_yaw=0.0, clearance=0.08, grasp_yaw=wrist(dest),
+                                       pick_from=side(dest)))
+                continue
             steps.append(PickPlace(n, arm, place, place_yaw=0.0, clearance=0.08))
         return steps
 

@@ -24,7 +24,7 @@ from uniwam_tasks.nav_expert import NavExpert
 
 from uniwam_sim import geometry as geo
 
-__all__ = ["ManipExpert", "MobileManipExpert", "PickPlace", "Pour", "Press", "top_down_R"]
+__all__ = ["ManipExpert", "MobileManipExpert", "PickPlace", "Pour", "Press", "side_R", "top_down_R"]
 
 
 def top_down_R(yaw: float, T_world_work: np.ndarray | None = None) -> np.ndarray:
@@ -80,7 +80,14 @@ class PickPlace:
     """Pick ``prop`` top-down with ``arm`` and put its centre at ``place`` (world xyz) with the
     prop's yaw turned to ``place_yaw`` (work frame; None keeps it). ``clearance``: travel height
     above the higher of pick and place [m]; ``release_dz``: drop height [m]; ``grasp_yaw``: gripper
-    yaw override (work frame)."""
+    yaw override (work frame); ``drop_yaw``: gripper yaw at the drop (work frame; overrides
+    ``place_yaw``: the prop turns with the gripper).
+
+    ``pick_from`` / ``place_from``: work-frame horizontal direction (dx, dy) the gripper comes
+    down from, at 45 deg, to the grasp / drop pose and leaves by (None: straight down and up).
+    Where the arm cannot reach straight above a spot at travel height (the Piper near the
+    table's midline) it still reaches a point beside it. A grasp coming in from the side needs the
+    fingers to open across that direction (``grasp_yaw``)."""
 
     prop: str
     arm: int
@@ -91,6 +98,9 @@ class PickPlace:
     grasp_yaw: float | None = None
     grasp_depth: float | None = None  # TCP below the prop top [m]; None: at the centre
     descend_speed: float = 0.12
+    drop_yaw: float | None = None
+    pick_from: tuple[float, float] | None = None
+    place_from: tuple[float, float] | None = None
 
 
 @dataclass
@@ -105,16 +115,39 @@ class Press:
 
 @dataclass
 class Pour:
-    """Pick the cup ``prop``, hold its mouth over ``target`` (world xyz of the target mouth),
-    tilt by ``tilt`` rad about the EEF x axis, hold, tilt back and set the cup down at ``rest``."""
+    """Pour from the cup ``prop`` into the cup whose mouth centre is ``target`` (world xyz), by
+    wrist roll, and set the cup down at ``rest`` (world xyz of its centre).
+
+    The cup is grasped from the side, the approach axis in the arm's vertical plane through the
+    cup (azimuth from the arm's first joint) and pitched ``pitch`` rad below horizontal, the TCP on
+    the cup axis ``grasp_height`` above its bottom (None: mid-height). Carried upright beside the
+    target, the cup is then rolled by ``roll`` rad about the approach axis (the last wrist joint),
+    its lowest rim point ending ``height`` above ``target``; held ``hold_ticks``, rolled back and
+    put down. A top-down grasp cannot pour on a 6-DoF arm like the Piper: tilting the cup by
+    ~100 deg about a horizontal axis would point the gripper sideways, out of the wrist's reach."""
 
     prop: str
     arm: int
     target: np.ndarray
     rest: np.ndarray
-    tilt: float = 2.0
+    roll: float = 2.0
+    pitch: float = 0.37
     hold_ticks: int = 45
-    height: float = 0.09  # cup bottom above the target mouth before tilting [m]
+    height: float = 0.02  # lowest rim point above the target mouth [m]
+    grasp_height: float | None = None
+    approach: float = 0.07  # pre-grasp distance back along the approach axis [m]
+    clearance: float = 0.1  # lift above the grasp before carrying [m]
+
+
+def side_R(yaw: float, pitch: float, T_world_work: np.ndarray | None = None) -> np.ndarray:
+    """Gripper rotation approaching horizontally at work-frame azimuth ``yaw``, pitched ``pitch``
+    below horizontal, finger-opening axis horizontal (EEF y), EEF x = y cross z."""
+    z = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), -math.sin(pitch)])
+    y = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    R = np.column_stack([np.cross(y, z), y, z])
+    if T_world_work is not None:
+        R = T_world_work[:3, :3] @ R
+    return R
 
 
 class ManipExpert:
@@ -217,21 +250,30 @@ class ManipExpert:
             pyaw = math.atan2(*(T_ww[:3, :3].T @ T_p[:3, :3])[[1, 0], 0])
         else:
             pyaw = s.place_yaw
-        T_drop = geo.make_T(top_down_R(pyaw + rel_yaw, T_ww), place + [0, 0, dz + s.release_dz])
+        gyaw_drop = pyaw + rel_yaw if s.drop_yaw is None else s.drop_yaw
+        T_drop = geo.make_T(top_down_R(gyaw_drop, T_ww), place + [0, 0, dz + s.release_dz])
         travel = max(T_g[2, 3], T_drop[2, 3]) + s.clearance
-        up = lambda T: geo.make_T(T[:3, :3], [T[0, 3], T[1, 3], travel])  # noqa: E731
-        yield from self._move(s.arm, up(T_g), open_g)
+
+        def up(T, frm=None):  # at travel height, straight above or back along ``frm`` at 45 deg
+            p = np.array([T[0, 3], T[1, 3], travel])
+            if frm is not None:
+                d = T_ww[:3, :3] @ [frm[0], frm[1], 0.0]
+                p += (travel - T[2, 3]) * d / np.linalg.norm(d)
+            return geo.make_T(T[:3, :3], p)
+
+        T_g, T_drop = self._lean(s.arm, [T_g, T_drop, up(T_g, s.pick_from), up(T_drop, s.place_from)])[:2]
+        yield from self._move(s.arm, up(T_g, s.pick_from), open_g)
         yield from self._settle(s.arm)
         yield from self._move(s.arm, T_g, open_g, s.descend_speed)
         yield from self._settle(s.arm, 0.004)
         yield from self._hold(s.arm, 10, 0.0)
-        yield from self._move(s.arm, up(T_g), 0.0, 0.12)
-        yield from self._move(s.arm, up(T_drop), 0.0, self.carry_speed)
+        yield from self._move(s.arm, up(T_g, s.pick_from), 0.0, 0.12)
+        yield from self._move(s.arm, up(T_drop, s.place_from), 0.0, self.carry_speed)
         yield from self._settle(s.arm, 0.005)
         yield from self._move(s.arm, T_drop, 0.0, s.descend_speed * 0.7)
         yield from self._settle(s.arm, 0.004, 20)
         yield from self._hold(s.arm, 10, open_g)
-        yield from self._move(s.arm, up(T_drop), open_g, 0.15)
+        yield from self._move(s.arm, up(T_drop, s.place_from), open_g, 0.15)
 
     def _do_press(self, s: Press):
         T_ww = self.env.task.work_T(self.env)
@@ -246,47 +288,108 @@ class ManipExpert:
         yield from self._hold(s.arm, 20, 0.0)
         yield from self._move(s.arm, T_top, 0.0, 0.15)
 
+    def _shoulder(self, arm: int) -> np.ndarray:
+        """World position of the arm's first joint (on its vertical axis)."""
+        env = self.env
+        j1 = env.model.joint(env._name(env.embodiment.arms[arm].joints[0])).id
+        return env.data.xpos[env.model.jnt_bodyid[j1]].copy()
+
+    def _arm_yaw(self, arm: int, p_world: np.ndarray) -> float:
+        """Work-frame azimuth of ``p_world`` seen from the arm's first joint (its vertical axis)."""
+        R = self.env.task.work_T(self.env)[:3, :3]
+        d = R.T @ (np.asarray(p_world, float) - self._shoulder(arm))
+        return math.atan2(d[1], d[0])
+
+    def _lean(self, arm: int, Ts: list[np.ndarray]) -> list[np.ndarray]:
+        """Top-down poses tilted about their finger axis (EEF y), the fingertips leaning away from
+        the robot, by the largest tilt the task asks for to reach any of them (one tilt for all:
+        the prop must not turn in the grasp between pick and place)."""
+        tilt_of = getattr(self.env.task, "reach_tilt", None)
+        if tilt_of is None:
+            return Ts
+        sh = self._shoulder(arm)
+        th = 0.0
+        for T in Ts:
+            v = T[:3, 3] - sh
+            d = float(np.hypot(v[0], v[1]))
+            out = -float(T[:2, 0] @ v[:2]) / max(d, 1e-9)  # EEF x points back at the arm
+            th = max(th, tilt_of(self.env, d, float(v[2])) / max(out, 0.5))
+        if th <= 0.0:
+            return Ts
+        R_y = _exp_R(np.array([0.0, -min(th, math.radians(30.0)), 0.0]))
+        return [geo.make_T(T[:3, :3] @ R_y, T[:3, 3]) for T in Ts]
+
     def _do_pour(self, s: Pour):
         env = self.env
+        T_ww = env.task.work_T(env)
         prop = env.task.prop_spec(s.prop)
-        grasp = PickPlace(s.prop, s.arm, np.zeros(3), grasp_depth=0.025)
-        T_g, rel_yaw, T_p = self._grasp_frame(grasp)
-        dz = T_g[2, 3] - T_p[2, 3]
-        up = lambda T, z: geo.make_T(T[:3, :3], [T[0, 3], T[1, 3], z])  # noqa: E731
-        travel = T_g[2, 3] + 0.14
-        yield from self._move(s.arm, up(T_g, travel), 1.0)
+        r, hh = prop.size[0], prop.half_height
+        hg = hh if s.grasp_height is None else s.grasp_height
+        up = T_ww[:3, 2]
+        T_p = env.task.prop_T(env, s.prop)
+
+        def grasp_T(centre):  # TCP on the cup axis, ``hg`` above the bottom, radial side approach
+            p = np.asarray(centre, float) + (hg - hh) * up
+            return geo.make_T(side_R(self._arm_yaw(s.arm, p), s.pitch, T_ww), p)
+
+        def back(T, d):  # ``d`` back along the approach axis
+            return geo.make_T(T[:3, :3], T[:3, 3] - d * T[:3, 2])
+
+        def lift(T, dz):
+            return geo.make_T(T[:3, :3], T[:3, 3] + dz * up)
+
+        T_g = grasp_T(T_p[:3, 3])
+        T_pre = back(T_g, s.approach)
+        yield from self._move(s.arm, lift(T_pre, s.clearance), 1.0)
         yield from self._settle(s.arm)
-        yield from self._move(s.arm, T_g, 1.0, 0.12)
+        yield from self._move(s.arm, T_pre, 1.0, 0.12)
+        yield from self._settle(s.arm, 0.004)
+        yield from self._move(s.arm, T_g, 1.0, 0.06)
         yield from self._settle(s.arm, 0.004)
         yield from self._hold(s.arm, 12, 0.0)
-        yield from self._move(s.arm, up(T_g, travel), 0.0, 0.12)
-        # Tilt about the EEF x axis (perpendicular to the finger-opening axis): the cup turns
-        # rigidly with the pads. Place the TCP so that the lowest rim point after the tilt ends
-        # ``height`` above the target mouth.
+        yield from self._move(s.arm, lift(T_g, s.clearance), 0.0, 0.1)
+
+        # Pour pose: roll about the approach axis (EEF z, through the TCP) so that the lowest rim
+        # point lands ``height`` above the target mouth; the TCP sits beside the target. The
+        # roll side is the one that keeps the TCP on the source's side of the target.
         target = np.asarray(s.target, float)
-        R0 = T_g[:3, :3]
-        hh, r = prop.half_height, prop.size[0]
-        R_tilt = _exp_R(s.tilt * R0[:, 0])
-        Rt = R_tilt @ R0
-        mouth = np.array([0.0, 0.0, hh - dz])  # mouth centre relative to the TCP (world, untilted)
-        rims = [R_tilt @ (mouth + sgn * r * R0[:, 1]) for sgn in (1.0, -1.0)]
-        lip = min(rims, key=lambda p: p[2])
-        tcp_pour = target + np.array([0, 0, s.height]) - lip
-        T_pre = geo.make_T(R0, tcp_pour + [0, 0, 0.02])
-        yield from self._move(s.arm, T_pre, 0.0)
-        yield from self._settle(s.arm, 0.006)
-        T_tilt = geo.make_T(Rt, tcp_pour)
-        for T in interpolate(self._cmd[s.arm], T_tilt, self.speed, 1.2, self.dt):
+        goal = target + s.height * up
+
+        def pour_T(sign):
+            p = goal.copy()
+            for _ in range(4):  # the radial azimuth depends on where the TCP ends up
+                R_up = side_R(self._arm_yaw(s.arm, p), s.pitch, T_ww)
+                c = R_up.T @ up  # cup axis in the EEF frame
+                R = R_up @ _exp_R(np.array([0.0, 0.0, sign * s.roll]))
+                cw = R @ c
+                mouth = (2 * hh - hg) * cw
+                u = -up + float(up @ cw) * cw  # rim direction pointing most downwards
+                lip = mouth + r * u / max(np.linalg.norm(u), 1e-9)
+                p = goal - lip
+            return geo.make_T(R_up, p), geo.make_T(R, p)
+
+        src = T_g[:3, 3]
+        T_up, T_roll = max((pour_T(sg) for sg in (1.0, -1.0)),
+                           key=lambda ts: float((ts[0][:3, 3] - target)[:2] @ (src - target)[:2]))
+        travel = max(T_g[2, 3] + s.clearance, T_up[2, 3])
+        yield from self._move(s.arm, geo.make_T(T_up[:3, :3], [*T_up[:2, 3], travel]), 0.0, self.carry_speed)
+        yield from self._move(s.arm, T_up, 0.0, 0.08)
+        yield from self._settle(s.arm, 0.005)
+        for T in interpolate(self._cmd[s.arm], T_roll, self.speed, 1.2, self.dt):
             yield self._emit(s.arm, T, 0.0)
         yield from self._hold(s.arm, s.hold_ticks, 0.0)
-        yield from self._move(s.arm, T_pre, 0.0)
-        rest = np.asarray(s.rest, float)
-        T_rest = geo.make_T(R0, rest + [0, 0, dz + 0.004])
-        yield from self._move(s.arm, up(T_rest, travel), 0.0)
-        yield from self._move(s.arm, T_rest, 0.0, 0.1)
+        for T in interpolate(self._cmd[s.arm], T_up, self.speed, 1.2, self.dt):
+            yield self._emit(s.arm, T, 0.0)
+        yield from self._move(s.arm, geo.make_T(T_up[:3, :3], [*T_up[:2, 3], travel]), 0.0, self.carry_speed)
+
+        T_rest = grasp_T(np.asarray(s.rest, float))
+        T_rest = lift(T_rest, 0.004)
+        yield from self._move(s.arm, lift(T_rest, travel - T_rest[2, 3]), 0.0, self.carry_speed)
+        yield from self._move(s.arm, T_rest, 0.0, 0.08)
         yield from self._settle(s.arm, 0.004, 20)
-        yield from self._hold(s.arm, 10, 1.0)
-        yield from self._move(s.arm, up(T_rest, travel), 1.0, 0.15)
+        yield from self._hold(s.arm, 12, 1.0)
+        yield from self._move(s.arm, back(T_rest, s.approach), 1.0, 0.08)
+        yield from self._move(s.arm, lift(back(T_rest, s.approach), s.clearance), 1.0, 0.15)
 
     # ------------------------------------------------------------------ policy API
     def infer(self, obs=None) -> dict[str, np.ndarray]:
