@@ -4,18 +4,21 @@ Trial ``k`` of a task resets with seed ``SeedSequence([seed, k])`` (the same see
 ``uniwam-sim demos --seed``), runs the task's scripted expert (navigation expert first on mobile
 tasks) without rendering, and records ``info["success"]`` at the end. Mobile-manipulation tasks
 also report E_pos / E_head latched when the base stopped. Writes ``benchmarks/results/experts.json``
-(merged per task, so tasks can be run separately).
+(merged per task, so tasks can be run separately). ``--jobs N`` runs N tasks at a time, each in
+its own process (one core each).
 
-    python benchmarks/experts.py [--tasks a,b] [--trials 40] [--seed 0]
+    python benchmarks/experts.py [--tasks a,b] [--trials 40] [--seed 0] [--jobs 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -68,29 +71,57 @@ def run_task(task_id: str, trials: int, seed: int) -> dict:
     return out
 
 
+NOTES = ("no rendering; grasps are friction grasps (condim 4, torsional friction 0.05, props' contact priority "
+         "over the fingers), no welds; trial k resets with SeedSequence([seed, k]); mobile tasks latch "
+         "E_pos/E_head when the base stops")
+
+
+def _task_job(tid: str, trials: int, seed: int) -> tuple[str, dict]:
+    out = run_task(tid, trials, seed)
+    out["load_average_1min_at_end"] = os.getloadavg()[0]
+    return tid, out | {"seed": seed}
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--tasks", default=None, help="comma-separated task ids (default: every manipulation task)")
     p.add_argument("--trials", type=int, default=40)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int, default=1, help="tasks run at a time, one process each")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "experts.json"))
     a = p.parse_args(argv)
+    if a.jobs < 1:
+        p.error(f"--jobs must be >= 1, got {a.jobs}")
     ids = a.tasks.split(",") if a.tasks else sorted(t for t, v in _tasks().items()
                                                      if v["category"] in ("manipulation", "mobile_manipulation"))
     path = Path(a.out)
     res = json.loads(path.read_text()) if path.exists() else {}
     res.setdefault("tasks", {})
-    for tid in ids:
-        res["tasks"][tid] = run_task(tid, a.trials, a.seed) | {"seed": a.seed}
+    t0 = time.perf_counter()
+
+    def record(tid: str, out: dict) -> None:
+        res["tasks"][tid] = out
         res["machine"] = {**machine(), "load_average_1min": os.getloadavg()[0]}
         res["goal"] = ">= 90% success over 40 seeded trials per task"
-        res["notes"] = ("no rendering; grasps are friction grasps (condim 4, no welds); trial k uses reset seed "
-                        "SeedSequence([seed, k]).")
+        res["notes"] = NOTES
+        res["last_run"] = {"tasks": ids, "trials": a.trials, "jobs": a.jobs, "wall_s": time.perf_counter() - t0}
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(res, indent=1))
+
+    if a.jobs == 1:
+        for tid in ids:
+            record(*_task_job(tid, a.trials, a.seed))
+    else:
+        with ProcessPoolExecutor(a.jobs, mp_context=mp.get_context("spawn")) as pool:
+            futs = [pool.submit(_task_job, tid, a.trials, a.seed) for tid in ids]
+            for f in as_completed(futs):
+                record(*f.result())
+    res["summary"] = {tid: f"{r['successes']}/{r['trials']}" for tid, r in sorted(res["tasks"].items())}
+    path.write_text(json.dumps(res, indent=1))
     for tid in ids:
         r = res["tasks"][tid]
         print(f"{tid:<24} {r['successes']}/{r['trials']} = {100 * r['success_rate']:.0f}%")
+    print(f"wall {time.perf_counter() - t0:.0f} s ({a.jobs} job(s))")
 
 
 if __name__ == "__main__":
