@@ -423,7 +423,6 @@ class MobileManipExpert:
         self.nav.reset()
         self.phase = "nav"
         self._still = 0
-        self._hold_cam = None  # arms' start pose in the camera frame, held while driving
 
     @property
     def done(self) -> bool:
@@ -432,17 +431,15 @@ class MobileManipExpert:
     def infer(self, obs: dict) -> dict[str, np.ndarray]:
         env = self.env
         if self.phase == "nav":
-            if self._hold_cam is None:
-                self._hold_cam = env.arms.eef_pose_cam(env.T_world_main_cam()).reshape(-1)
-                self._hold_cam[9::10] = 1.0  # grippers open
             chunk = self.nav.infer(obs)["nav"]
             small = float(np.abs(chunk[-1, :2]).max()) < 0.01 and abs(float(chunk[-1, 2])) < 0.02
             speed = float(np.abs(obs["state"][-2:]).max())
             self._still = self._still + 1 if small and speed < 0.02 else 0
             if self._still < 2 and env.ticks < env.episode["nav_tick_budget"]:
-                # The arms hold their pose relative to the camera (so they ride along with the
-                # base): a constant camera-frame target, the idle-arm case of the manip stream.
-                return {"nav": chunk[: self.horizon], "manip": np.tile(self._hold_cam, (self.horizon, 1))}
+                # No arm chunk while driving: the env then holds the arms' pose relative to the
+                # base, so they ride along (a camera-frame chunk is world-fixed over the chunk
+                # and would trail the moving base: 3-33 cm of arm motion in the base frame).
+                return {"nav": chunk[: self.horizon]}
             self.phase = "manip"
             env.task.mark_base_stopped(env)
             self.manip.reset()
