@@ -67,9 +67,9 @@ from torch import nn
 from .checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
 from .config import STREAMS, UniWAMConfig, get_preset
 from .data import collate, compute_norm_stats, make_window
-from .flow import group_loss, sample_prefix_len, sample_sigma
-from .model import UniWAM, action_layout, pack_order
-from .objective import encode_batch_video
+from .flow import group_loss
+from .model import UniWAM, pack_order
+from .objective import draw_noise, encode_batch_video, noised_inputs
 from .sampler import StreamSampler
 
 __all__ = [
@@ -219,21 +219,7 @@ def draw_global_batch(sampler: StreamSampler, rng, B: int, lut=None):
 
 def draw_global_noise(cfg: UniWAMConfig, counts: dict[str, int], generator: torch.Generator):
     """All random draws of ``objective.training_losses`` for the global batch, in its order."""
-    tc, t = cfg.train, cfg.tokenizer
-    B = sum(counts.values())
-    H = cfg.model.horizon
-    lay = action_layout(cfg)
-    lh, lw = t.latent_hw
-    fut_shape = (B, t.latent_channels, t.n_latents - 1, lh, lw)
-    out = {"sig_v": sample_sigma(B, tc.sigma_k, generator)}
-    out["eps_v"] = torch.randn(fut_shape, generator=generator)
-    out["sig_a"] = sample_sigma(B, tc.sigma_k, generator)
-    out["P"] = sample_prefix_len(B, tc.p_prefix, tc.prefix_min, tc.prefix_max, generator)
-    for s in pack_order():
-        n = counts.get(s, 0)
-        if n:
-            out[f"eps_{s}"] = torch.randn((n, H, lay.row_dim(s)), generator=generator)
-    return out
+    return draw_noise(cfg, counts, generator)
 
 
 def _slice_noise(noise: dict, counts_g: dict[str, int], lo: int, hi: int) -> dict:
@@ -260,36 +246,11 @@ def sharded_training_losses(step_mod: nn.Module, core: UniWAM, tokenizer, batch:
     tc = cfg.train
     counts = batch["counts"]
     B = sum(counts.values())
-    H = cfg.model.horizon
     lat = encode_batch_video(tokenizer, batch["frames"].to(device), cfg)
     lat_cur, x_fut = lat[:, :, :1], lat[:, :, 1:]
     sig_v = noise["sig_v"].to(device)
-    eps_v = noise["eps_v"].to(device)
-    sv = sig_v.view(B, 1, 1, 1, 1)
-    noisy_fut = (1 - sv) * x_fut + sv * eps_v
-    v_star_v = eps_v - x_fut
-    sig_a = noise["sig_a"].to(device)
-    P = noise["P"].to(device)
-    pos = torch.arange(H, device=device)
-    is_prefix = pos[None] < P[:, None]
-    tok_sig = torch.where(is_prefix, torch.zeros_like(sig_a)[:, None], sig_a[:, None])
+    noisy_fut, v_star_v, tok_sig, noisy, vstar, valid = noised_inputs(core.layout, batch, x_fut, noise, device)
     lay = core.layout
-    noisy, vstar, valid = {}, {}, {}
-    off = 0
-    for s in pack_order():
-        n = counts.get(s, 0)
-        x = lay.to_row(s, batch[f"target_{s}"].to(device))  # (B_s, H, row_dim)
-        v = lay.to_row(s, batch[f"valid_{s}"].to(device))
-        if n:
-            e = noise[f"eps_{s}"].to(device)
-            ts = tok_sig[off: off + n, :, None]
-            noisy[s] = (1 - ts) * x + ts * e
-            vstar[s] = e - x
-            valid[s] = v & ~is_prefix[off: off + n, :, None]
-        else:
-            vstar[s] = x  # (0, H, row_dim)
-            valid[s] = v
-        off += n
     ids, tmask = core.text.tokenize(batch["instruction"])
     vid, vel = step_mod(counts, lat_cur, noisy, tok_sig, ids.to(device), tmask.to(device),
                         batch["state"].to(device), batch["state_valid"].to(device), noisy_fut,

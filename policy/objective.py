@@ -19,7 +19,7 @@ from .flow import group_loss, sample_prefix_len, sample_sigma
 from .model import UniWAM, pack_order
 from .tokenizer import frames_to_float
 
-__all__ = ["training_losses", "encode_batch_video", "ACT_SPLIT"]
+__all__ = ["training_losses", "encode_batch_video", "draw_noise", "noised_inputs", "ACT_SPLIT"]
 
 ACT_SPLIT = {"nav": NAV_ACT_DIM, "manip": MANIP_ACT_DIM}  # default config (see model.layout)
 
@@ -31,6 +31,67 @@ def encode_batch_video(tokenizer, frames_u8: torch.Tensor, cfg: UniWAMConfig) ->
     return tokenizer.encode(x)
 
 
+def draw_noise(cfg: UniWAMConfig, counts: dict[str, int], generator: torch.Generator) -> dict:
+    """Every random draw of one training step for a batch of ``counts`` rows, in a fixed order.
+
+    ``sig_v`` (B,) video noise level, ``eps_v`` (B, C, Lf, h, w), ``sig_a`` (B,) action level
+    (shared by the act and aux dims of a vector), ``P`` (B,) committed-prefix length, and
+    ``eps_<s>`` (B_s, H, row_dim) per present stream, rows packed in ``pack_order``. Distributed
+    training draws these once for the global batch and slices each rank's rows.
+    """
+    from .model import action_layout
+
+    tc, t = cfg.train, cfg.tokenizer
+    B = sum(counts.values())
+    lh, lw = t.latent_hw
+    lay = action_layout(cfg)
+    out = {"sig_v": sample_sigma(B, tc.sigma_k, generator)}
+    out["eps_v"] = torch.randn((B, t.latent_channels, t.n_latents - 1, lh, lw), generator=generator)
+    out["sig_a"] = sample_sigma(B, tc.sigma_k, generator)
+    out["P"] = sample_prefix_len(B, tc.p_prefix, tc.prefix_min, tc.prefix_max, generator)
+    for s in pack_order():
+        if counts.get(s, 0):
+            out[f"eps_{s}"] = torch.randn((counts[s], cfg.model.horizon, lay.row_dim(s)), generator=generator)
+    return out
+
+
+def noised_inputs(lay, batch: dict, x_fut: torch.Tensor, noise: dict, device):
+    """Flow-matching inputs and targets from clean latents/actions and ``noise`` (``draw_noise``).
+
+    -> ``noisy_fut`` and ``v_star_v`` (B, C, Lf, h, w); ``tok_sig`` (B, H) per-token action level
+    (0 on the clean committed prefix); per stream ``noisy[s]`` (present streams only),
+    ``vstar[s]`` and ``valid[s]`` (B_s, H, row_dim; the prefix excluded from ``valid``).
+    """
+    counts = batch["counts"]
+    B = sum(counts.values())
+    sig_v = noise["sig_v"].to(device)
+    eps_v = noise["eps_v"].to(device)
+    sv = sig_v.view(B, 1, 1, 1, 1)
+    noisy_fut = (1 - sv) * x_fut + sv * eps_v  # current observation stays clean (not in x_fut)
+    v_star_v = eps_v - x_fut
+    sig_a = noise["sig_a"].to(device)
+    P = noise["P"].to(device)
+    H = batch[f"target_{pack_order()[0]}"].shape[1]
+    is_prefix = torch.arange(H, device=device)[None] < P[:, None]  # (B, H)
+    tok_sig = torch.where(is_prefix, torch.zeros_like(sig_a)[:, None], sig_a[:, None])
+    noisy, vstar, valid = {}, {}, {}
+    off = 0
+    for s in pack_order():
+        n = counts.get(s, 0)
+        x = lay.to_row(s, batch[f"target_{s}"].to(device))  # (B_s, H, row_dim)
+        v = lay.to_row(s, batch[f"valid_{s}"].to(device))
+        if n:
+            e = noise[f"eps_{s}"].to(device)
+            ts = tok_sig[off: off + n, :, None]
+            noisy[s] = (1 - ts) * x + ts * e
+            vstar[s] = e - x
+            valid[s] = v & ~is_prefix[off: off + n, :, None]
+        else:
+            vstar[s], valid[s] = x, v  # (0, H, row_dim)
+        off += n
+    return noisy_fut, v_star_v, tok_sig, noisy, vstar, valid
+
+
 def training_losses(
     model: UniWAM, tokenizer, batch: dict, cfg: UniWAMConfig, generator: torch.Generator,
     device: torch.device | str = "cpu", latents: torch.Tensor | None = None,
@@ -39,37 +100,14 @@ def training_losses(
     tc = cfg.train
     counts = batch["counts"]
     B = sum(counts.values())
-    H = cfg.model.horizon
     if latents is None:
         latents = encode_batch_video(tokenizer, batch["frames"].to(device), cfg)
     lat = latents.to(device)  # (B, C, L, h, w)
     lat_cur, x_fut = lat[:, :, :1], lat[:, :, 1:]
-    # --- video flow target (current observation stays clean)
-    sig_v = sample_sigma(B, tc.sigma_k, generator, device)  # (B,)
-    eps_v = torch.randn(x_fut.shape, generator=generator).to(device)
-    sv = sig_v.view(B, 1, 1, 1, 1)
-    noisy_fut = (1 - sv) * x_fut + sv * eps_v
-    v_star_v = eps_v - x_fut  # (B, C, Lf, h, w)
-    # --- action flow target, shared level for act + aux dims, clean prefix
-    sig_a = sample_sigma(B, tc.sigma_k, generator, device)  # (B,)
-    P = sample_prefix_len(B, tc.p_prefix, tc.prefix_min, tc.prefix_max, generator).to(device)
-    pos = torch.arange(H, device=device)
-    is_prefix = pos[None] < P[:, None]  # (B, H)
-    tok_sig = torch.where(is_prefix, torch.zeros_like(sig_a)[:, None], sig_a[:, None])  # (B,H)
+    noise = draw_noise(cfg, counts, generator)
+    sig_v = noise["sig_v"].to(device)
+    noisy_fut, v_star_v, tok_sig, noisy, vstar, valid = noised_inputs(model.layout, batch, x_fut, noise, device)
     lay = model.layout
-    noisy, vstar, valid = {}, {}, {}
-    off = 0
-    for s in pack_order():
-        n = counts.get(s, 0)
-        x = lay.to_row(s, batch[f"target_{s}"].to(device))  # (B_s, H, row_dim)
-        if n:
-            e = torch.randn(x.shape, generator=generator).to(device)
-            ts = tok_sig[off: off + n, :, None]
-            noisy[s] = (1 - ts) * x + ts * e
-            vstar[s] = e - x
-            v = lay.to_row(s, batch[f"valid_{s}"].to(device))
-            valid[s] = v & ~is_prefix[off: off + n, :, None]
-        off += n
     ids, tmask = model.text.tokenize(batch["instruction"])
     vid, vel = model(
         counts, lat_cur, noisy, tok_sig, ids.to(device), tmask.to(device),
