@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from _inputs import model_inputs
 from uniwam_policy.config import get_preset
 from uniwam_policy.flow import euler_sample, shift_sigma
 from uniwam_policy.model import STREAM_DIMS, UniWAM
@@ -10,28 +11,6 @@ from uniwam_policy.objective import training_losses
 from uniwam_policy.tokenizer import build_tokenizer
 
 H = 8
-
-
-def _inputs(cfg, counts, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    B = sum(counts.values())
-    C = cfg.tokenizer.latent_channels
-    lh, lw = cfg.tokenizer.latent_hw
-    m = cfg.model
-    acts = {s: torch.randn(n, m.horizon, STREAM_DIMS[s], generator=g)
-            for s, n in counts.items() if n}
-    return dict(
-        counts=counts,
-        lat_cur=torch.randn(B, C, 1, lh, lw, generator=g),
-        actions=acts,
-        act_sigma=torch.full((B, m.horizon), 0.7),
-        text_ids=torch.randint(2, m.text_vocab, (B, m.text_len), generator=g),
-        text_mask=torch.ones(B, m.text_len, dtype=torch.bool),
-        state=torch.randn(B, m.state_dim, generator=g),
-        state_valid=torch.ones(B, dtype=torch.bool),
-        lat_fut=torch.randn(B, C, cfg.n_future_latents, lh, lw, generator=g),
-        sigma_v=torch.full((B,), 0.5),
-    )
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +29,7 @@ def _clone(inp):
 
 @torch.no_grad()
 def test_later_action_does_not_change_earlier_outputs(model):
-    inp = _inputs(model.cfg, {"manip": 1, "nav": 1})
+    inp = model_inputs(model.cfg, {"manip": 1, "nav": 1})
     _, ref = model(**inp)
     j = 5
     pert = _clone(inp)
@@ -67,7 +46,7 @@ def test_no_causal_flag_lets_later_actions_change_earlier_outputs():
     torch.manual_seed(0)
     cfg = get_preset("tiny").replace(model={"causal_actions": False})
     m = UniWAM(cfg).eval()
-    inp = _inputs(cfg, {"manip": 1, "nav": 1})
+    inp = model_inputs(cfg, {"manip": 1, "nav": 1})
     _, ref = m(**inp)
     pert = _clone(inp)
     for s in pert["actions"]:
@@ -79,7 +58,7 @@ def test_no_causal_flag_lets_later_actions_change_earlier_outputs():
 
 @torch.no_grad()
 def test_rows_are_independent(model):
-    inp = _inputs(model.cfg, {"manip": 2, "nav": 2})
+    inp = model_inputs(model.cfg, {"manip": 2, "nav": 2})
     vid_ref, ref = model(**inp)
     pert = _clone(inp)
     r = 1  # second manip row: change its image, state, actions, future video
@@ -97,7 +76,7 @@ def test_rows_are_independent(model):
 
 @torch.no_grad()
 def test_current_frame_and_actions_do_not_read_future_frames(model):
-    inp = _inputs(model.cfg, {"manip": 1, "nav": 1})
+    inp = model_inputs(model.cfg, {"manip": 1, "nav": 1})
     captured = []
     hook = model.layers[-1].register_forward_hook(lambda mod, a, o: captured.append(o[0]))
     _, ref = model(**inp)
@@ -148,7 +127,7 @@ def test_sigma_schedule():
 @torch.no_grad()
 def test_cached_inference_equals_uncached(model):
     cfg = model.cfg
-    inp = _inputs(cfg, {"manip": 2, "nav": 1}, seed=3)
+    inp = model_inputs(cfg, {"manip": 2, "nav": 1}, seed=3)
     args = {k: inp[k] for k in ("counts", "lat_cur", "text_ids", "text_mask", "state",
                                 "state_valid")}
     g = torch.Generator().manual_seed(1)

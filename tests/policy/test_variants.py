@@ -8,6 +8,7 @@ import os
 import numpy as np
 import pytest
 import torch
+from _inputs import model_inputs
 from uniwam_policy import load_policy
 from uniwam_policy.checkpoint import load_checkpoint, save_checkpoint
 from uniwam_policy.config import ModelConfig, UniWAMConfig, get_preset
@@ -47,28 +48,6 @@ def obs():
     from uniwam_policy.data import _SYNTH_T_BASE_CAM
 
     return {**o, "T_base_cam": _SYNTH_T_BASE_CAM.copy()}
-
-
-def _inputs(cfg, counts, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    lay = action_layout(cfg)
-    B = sum(counts.values())
-    C = cfg.tokenizer.latent_channels
-    lh, lw = cfg.tokenizer.latent_hw
-    m = cfg.model
-    return dict(
-        counts=counts,
-        lat_cur=torch.randn(B, C, 1, lh, lw, generator=g),
-        actions={s: torch.randn(n, m.horizon, lay.row_dim(s), generator=g)
-                 for s, n in counts.items() if n},
-        act_sigma=torch.full((B, m.horizon), 0.7),
-        text_ids=torch.randint(2, m.text_vocab, (B, m.text_len), generator=g),
-        text_mask=torch.ones(B, m.text_len, dtype=torch.bool),
-        state=torch.randn(B, m.state_dim, generator=g),
-        state_valid=torch.ones(B, dtype=torch.bool),
-        lat_fut=torch.randn(B, C, cfg.n_future_latents, lh, lw, generator=g),
-        sigma_v=torch.full((B,), 0.5),
-    )
 
 
 def _model(name):
@@ -158,7 +137,7 @@ def test_concat_streams_attend_to_each_other_mixed_rows_do_not():
     counts = {"manip": 1, "nav": 1}
     # c_concat: the nav part of a row reads the manip part of the same row (step-causally)
     m = _model("c_concat")
-    inp = _inputs(m.cfg, counts)
+    inp = model_inputs(m.cfg, counts)
     lay, o = m.layout, m.layout.dim("nav")
     _, ref = m(**inp)
     j = 5
@@ -171,7 +150,7 @@ def test_concat_streams_attend_to_each_other_mixed_rows_do_not():
     torch.testing.assert_close(out["manip"], ref["manip"], atol=1e-6, rtol=0)  # other row
     # d (mixed): changing the manip inputs leaves every nav output unchanged
     m = _model("d_mixed_independent")
-    inp = _inputs(m.cfg, counts)
+    inp = model_inputs(m.cfg, counts)
     _, ref = m(**inp)
     pert = dict(inp, actions={"nav": inp["actions"]["nav"], "manip": inp["actions"]["manip"] + 3})
     _, out = m(**pert)
@@ -220,7 +199,7 @@ def test_unified_has_one_action_expert_and_joint_tokens(tokenizer):
 @torch.no_grad()
 def test_cached_inference_equals_uncached(name):
     m = _model(name)
-    inp = _inputs(m.cfg, {"manip": 2, "nav": 1}, seed=3)
+    inp = model_inputs(m.cfg, {"manip": 2, "nav": 1}, seed=3)
     args = {k: inp[k] for k in ("counts", "lat_cur", "text_ids", "text_mask", "state",
                                 "state_valid")}
     noise = inp["actions"]
