@@ -67,9 +67,8 @@ from torch import nn
 from .checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
 from .config import STREAMS, UniWAMConfig, get_preset
 from .data import collate, compute_norm_stats, make_window
-from .flow import group_loss
 from .model import UniWAM, pack_order
-from .objective import draw_noise, encode_batch_video, noised_inputs
+from .objective import draw_noise, encode_batch_video, group_losses, noised_inputs
 from .sampler import StreamSampler
 
 __all__ = [
@@ -245,38 +244,15 @@ def sharded_training_losses(step_mod: nn.Module, core: UniWAM, tokenizer, batch:
     """
     tc = cfg.train
     counts = batch["counts"]
-    B = sum(counts.values())
     lat = encode_batch_video(tokenizer, batch["frames"].to(device), cfg)
     lat_cur, x_fut = lat[:, :, :1], lat[:, :, 1:]
     sig_v = noise["sig_v"].to(device)
     noisy_fut, v_star_v, tok_sig, noisy, vstar, valid = noised_inputs(core.layout, batch, x_fut, noise, device)
-    lay = core.layout
     ids, tmask = core.text.tokenize(batch["instruction"])
     vid, vel = step_mod(counts, lat_cur, noisy, tok_sig, ids.to(device), tmask.to(device),
                         batch["state"].to(device), batch["state_valid"].to(device), noisy_fut,
                         sig_v)
-    Bf, C, Lf, h, w = v_star_v.shape
-    pv = vid.float().permute(0, 2, 3, 4, 1).reshape(B, Lf * h * w, C)
-    tv = v_star_v.permute(0, 2, 3, 4, 1).reshape(B, Lf * h * w, C)
-    mv = batch["video_valid"].to(device)[:, :, None, None].expand(B, Lf, h * w, C)
-    out = {"video": group_loss(pv, tv, mv.reshape(B, Lf * h * w, C))[0]}
-    for s in STREAMS:
-        k = lay.act[s]
-        if not lay.joint:  # StepModule gives a (0, H, dim_s) prediction of an absent stream
-            p, t, m = vel[s].float(), vstar[s], valid[s]
-        else:  # the dims of stream s in every row of this rank (other stream's rows: invalid)
-            rows = [r for r in pack_order() if r in vel]
-            o, d = lay.offset(rows[0], s), lay.dim(s)
-            p = torch.cat([vel[r][..., o: o + d].float() for r in rows], 0)
-            t = torch.cat([vstar[r][..., o: o + d] for r in rows], 0)
-            m = torch.cat([valid[r][..., o: o + d] for r in rows], 0)
-        out[f"{s}_act"] = group_loss(p[..., :k], t[..., :k], m[..., :k])[0]
-        out[f"{s}_aux"] = group_loss(p[..., k:], t[..., k:], m[..., k:])[0]
-    out["loss"] = (tc.lambda_video * out["video"]
-                   + tc.lambda_nav_act * out["nav_act"] + tc.lambda_nav_aux * out["nav_aux"]
-                   + tc.lambda_manip_act * out["manip_act"]
-                   + tc.lambda_manip_aux * out["manip_aux"])
-    return out
+    return group_losses(core.layout, tc, vid, vel, v_star_v, vstar, valid, batch["video_valid"].to(device))
 
 
 def stream_params(core: UniWAM, s: str, layers: bool = True) -> list[nn.Parameter]:

@@ -19,7 +19,7 @@ from .flow import group_loss, sample_prefix_len, sample_sigma
 from .model import UniWAM, pack_order
 from .tokenizer import frames_to_float
 
-__all__ = ["training_losses", "encode_batch_video", "draw_noise", "noised_inputs", "ACT_SPLIT"]
+__all__ = ["training_losses", "encode_batch_video", "draw_noise", "noised_inputs", "group_losses", "ACT_SPLIT"]
 
 ACT_SPLIT = {"nav": NAV_ACT_DIM, "manip": MANIP_ACT_DIM}  # default config (see model.layout)
 
@@ -99,7 +99,6 @@ def training_losses(
     """-> {"loss", "video", "nav_act", "nav_aux", "manip_act", "manip_aux"} (scalars)."""
     tc = cfg.train
     counts = batch["counts"]
-    B = sum(counts.values())
     if latents is None:
         latents = encode_batch_video(tokenizer, batch["frames"].to(device), cfg)
     lat = latents.to(device)  # (B, C, L, h, w)
@@ -107,35 +106,46 @@ def training_losses(
     noise = draw_noise(cfg, counts, generator)
     sig_v = noise["sig_v"].to(device)
     noisy_fut, v_star_v, tok_sig, noisy, vstar, valid = noised_inputs(model.layout, batch, x_fut, noise, device)
-    lay = model.layout
     ids, tmask = model.text.tokenize(batch["instruction"])
     vid, vel = model(
         counts, lat_cur, noisy, tok_sig, ids.to(device), tmask.to(device),
         batch["state"].to(device), batch["state_valid"].to(device), noisy_fut, sig_v,
     )
-    # --- group losses
-    Bf, C, Lf, h, w = v_star_v.shape
+    return group_losses(model.layout, tc, vid, vel, v_star_v, vstar, valid,
+                        batch["video_valid"].to(device), absent=lat.sum() * 0.0)
+
+
+def group_losses(lay, tc, vid, vel, v_star_v, vstar, valid, video_valid, absent=None) -> dict:
+    """Group losses of the model's predictions (report eq. uniwam-group-loss) and their weighted
+    sum: ``{"loss", "video", "nav_act", "nav_aux", "manip_act", "manip_aux"}``.
+
+    ``vid`` (B, C, Lf, h, w) and ``vel[s]`` are the predicted velocities, ``v_star_v`` /
+    ``vstar`` / ``valid`` come from :func:`noised_inputs`, ``video_valid`` (B, Lf). A stream with
+    no rows in ``vel`` gets ``absent`` for its groups (one process: an exact zero, no graph into
+    its encoder/head); ``absent=None`` calls ``group_loss`` anyway, on the (0, H, dim) prediction
+    the distributed step module gives, because there the count all-reduce is a collective that
+    every rank must join.
+    """
+    B, C, Lf, h, w = v_star_v.shape
     pv = vid.float().permute(0, 2, 3, 4, 1).reshape(B, Lf * h * w, C)  # (B, N, C)
     tv = v_star_v.permute(0, 2, 3, 4, 1).reshape(B, Lf * h * w, C)
-    mv = batch["video_valid"].to(device)[:, :, None, None].expand(B, Lf, h * w, C)
+    mv = video_valid[:, :, None, None].expand(B, Lf, h * w, C)
     out = {"video": group_loss(pv, tv, mv.reshape(B, Lf * h * w, C))[0]}
-    zero = lat.sum() * 0.0
     for s in STREAMS:
         k = lay.act[s]
         rows = [r for r in pack_order() if r in vel and lay.offset(r, s) is not None]
-        if rows:
-            if not lay.joint:
-                p, t, m = vel[s].float(), vstar[s], valid[s]
-            else:  # the dims of stream s in every row (rows of the other stream: all invalid)
-                o, d = lay.offset(rows[0], s), lay.dim(s)
-                p = torch.cat([vel[r][..., o: o + d].float() for r in rows], 0)
-                t = torch.cat([vstar[r][..., o: o + d] for r in rows], 0)
-                m = torch.cat([valid[r][..., o: o + d] for r in rows], 0)
-            out[f"{s}_act"] = group_loss(p[..., :k], t[..., :k], m[..., :k])[0]
-            out[f"{s}_aux"] = group_loss(p[..., k:], t[..., k:], m[..., k:])[0]
-        else:  # stream absent from this batch: exactly zero, no graph into its encoder/head
-            out[f"{s}_act"] = zero
-            out[f"{s}_aux"] = zero
+        if not rows and absent is not None:
+            out[f"{s}_act"] = out[f"{s}_aux"] = absent
+            continue
+        if not lay.joint:
+            p, t, m = vel[s].float(), vstar[s], valid[s]
+        else:  # the dims of stream s in every row (rows of the other stream: all invalid)
+            o, d = lay.offset(rows[0], s), lay.dim(s)
+            p = torch.cat([vel[r][..., o: o + d].float() for r in rows], 0)
+            t = torch.cat([vstar[r][..., o: o + d] for r in rows], 0)
+            m = torch.cat([valid[r][..., o: o + d] for r in rows], 0)
+        out[f"{s}_act"] = group_loss(p[..., :k], t[..., :k], m[..., :k])[0]
+        out[f"{s}_aux"] = group_loss(p[..., k:], t[..., k:], m[..., k:])[0]
     out["loss"] = (tc.lambda_video * out["video"]
                    + tc.lambda_nav_act * out["nav_act"] + tc.lambda_nav_aux * out["nav_aux"]
                    + tc.lambda_manip_act * out["manip_act"]
