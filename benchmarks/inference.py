@@ -134,7 +134,38 @@ def _preset(name):
     return cfg
 
 
-def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False):
+def _graph_ms(fn, iters, warmup):
+    """Median / min ms of replaying one CUDA graph of ``fn`` (warmed up on a side stream)."""
+    s = torch.cuda.Stream()
+    s.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(s):
+        for _ in range(2):
+            fn()
+    torch.cuda.current_stream().wait_stream(s)
+    g = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(g):
+        fn()
+    return _median_ms(g.replay, torch.device("cuda"), iters, warmup)
+
+
+def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
+    """Graph-replay ms of a sampler's prefill alone and of one cached action step alone."""
+    with torch.no_grad():
+        lat = smp._encode(frame)
+        Hz = next(iter(noise.values())).shape[1]
+        reserve = smp.model.action_tokens(Hz) if smp.static_kv else 0
+        args = (counts, lat, ids, tmask, state, sv)
+        cache = smp._prefill(*args, reserve=reserve)
+        a_sig = torch.full((frame.shape[0], Hz), 0.5, device=frame.device)
+        pre = _graph_ms(lambda: smp._prefill(*args, reserve=reserve), iters, warmup)[0]
+        step = _graph_ms(lambda: smp._step(cache, noise, a_sig), iters, warmup)[0]
+    return {"prefill_ms": pre, "action_step_ms": step, "steps": smp.steps,
+            "prefill_plus_steps_ms": pre + smp.steps * step}
+
+
+def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadline=None,
+                  eager_iters=None, on_mode=None):
+    """``on_mode(res)`` is called after every mode with the partial result (to save it)."""
     cfg = _preset(preset)
     torch.manual_seed(0)
     with torch.device(dev):
@@ -171,24 +202,49 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False):
                                          iters, warmup)[0],
         }
     res["eager_breakdown"] = parts
-    if profile and dev.type == "cuda":
+    if profile == "eager" and dev.type == "cuda":
         res["profile_top_kernels_one_call"] = _profile(
             lambda: eager(counts, frame, ids, tmask, state, sv, noise))
     ref = eager(counts, frame, ids, tmask, state, sv, noise)
+    best_mode, best_ms, samplers = None, float("inf"), {}
     for mode in modes:
+        if deadline is not None and time.time() > deadline:
+            res["modes"][mode] = {"skipped": "time budget (--budget-s) spent"}
+            print(f"  {preset} {mode}: skipped (budget)", flush=True)
+            continue
         t0 = time.perf_counter()
         try:
             smp = eager if mode == "eager" else ActionSampler(model, tok, steps, mode)
             out = smp(counts, frame, ids, tmask, state, sv, noise)  # build / capture / compile
             setup_s = time.perf_counter() - t0
+            n_it = eager_iters if (mode == "eager" and eager_iters) else iters
             med, best = _median_ms(lambda smp=smp: smp(counts, frame, ids, tmask, state, sv, noise), dev,
-                                   iters, warmup)
+                                   n_it, warmup)
             diff = max(float((out[s].float() - ref[s].float()).abs().max()) for s in out)
             res["modes"][mode] = {"median_ms": med, "min_ms": best, "setup_s": setup_s,
-                                  "max_abs_diff_vs_eager": diff}
+                                  "iters": n_it, "max_abs_diff_vs_eager": diff}
+            samplers[mode] = smp
+            if "cudagraph" in mode and med < best_ms:
+                best_mode, best_ms = mode, med
         except Exception as e:  # report, don't hide
             res["modes"][mode] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
         print(f"  {preset} {mode}: {res['modes'][mode]}", flush=True)
+        if on_mode is not None:
+            on_mode(res)
+    if best_mode is not None and dev.type == "cuda":
+        res["best_mode"] = best_mode
+        smp = samplers[best_mode]
+        try:  # where the optimised call spends its time: prefill vs one step, kernel counts
+            res["best_phases"] = _phases(smp, counts, frame, ids, tmask, state, sv, noise,
+                                         iters, warmup)
+        except Exception as e:
+            res["best_phases"] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+        if profile:
+            try:
+                res["best_profile_one_call"] = _profile(smp.graph_replay_only)
+            except Exception as e:
+                res["best_profile_one_call"] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+        print(f"  {preset} best {best_mode}: {res.get('best_phases')}", flush=True)
     return res, model, cfg
 
 
@@ -240,8 +296,14 @@ def main(argv=None):
     p.add_argument("--train-batch", type=int, default=None)
     p.add_argument("--no-train", action="store_true")
     p.add_argument("--train-compile", action="store_true", help="also time compiled layers")
-    p.add_argument("--profile", action="store_true", help="kernel-time table of one eager call")
+    p.add_argument("--profile", nargs="?", const="best", choices=("best", "eager"), default=None,
+                   help="kernel-time table of one call of the fastest CUDA-graph mode (default) "
+                        "or of one eager call")
     p.add_argument("--out", default=None)
+    p.add_argument("--budget-s", type=float, default=None,
+                   help="skip the remaining modes once this many seconds have passed")
+    p.add_argument("--eager-iters", type=int, default=None,
+                   help="timed calls for eager mode (slow at the paper scale)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (1 is steadier on a shared, oversubscribed host)")
     a = p.parse_args(argv)
@@ -276,14 +338,22 @@ def main(argv=None):
         "inference_" + "".join(c if c.isalnum() else "_" for c in name).strip("_") + ".json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
 
+    deadline = time.time() + a.budget_s if a.budget_s else None
+
     def dump():
         with open(path, "w") as f:
             json.dump(out, f, indent=1)
 
     for pr in presets:
         pr, _, pm = pr.partition(":")  # e.g. "small:eager/cudagraph/compile+cudagraph"
+        def partial(res):
+            out["latency"] = done + [res]
+            dump()
+
+        done = list(out["latency"])
         res, model, cfg = bench_latency(pr, dev, dtype, pm.split("/") if pm else modes, a.iters,
-                                        a.warmup, a.profile)
+                                        a.warmup, a.profile, deadline, a.eager_iters, partial)
+        out["latency"] = done
         if peaks:
             res["floor"] = _floor(model, cfg, res["rows"], res["euler_steps"],
                                   2 if dtype == torch.bfloat16 else 4, peaks)

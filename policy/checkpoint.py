@@ -22,7 +22,8 @@ from .data import NormStats
 from .model import UniWAM
 from .tokenizer import build_tokenizer
 
-__all__ = ["save_checkpoint", "load_checkpoint", "has_checkpoint", "export_checkpoint"]
+__all__ = ["save_checkpoint", "load_checkpoint", "load_tokenizer", "has_checkpoint",
+           "export_checkpoint"]
 
 _FILES = ("model.safetensors", "config.json", "norm_stats.json", "train_state.json")
 
@@ -94,6 +95,24 @@ def load_checkpoint(path: str, device: str | torch.device = "cpu",
     if optimizer is not None:
         load_optimizer(path, optimizer, device)
     return model, tokenizer, cfg, stats, train_state
+
+
+def load_tokenizer(path: str, tokenizer_cfg, device: str | torch.device = "cpu") -> torch.nn.Module:
+    """The frozen video tokenizer of the checkpoint at ``path`` (weights and latent stats, cast
+    to fp32), for a config whose ``TokenizerConfig`` must equal the checkpoint's."""
+    if not has_checkpoint(path):
+        raise ValueError(f"no checkpoint in {path!r} (needs {', '.join(_FILES)})")
+    with open(os.path.join(path, "config.json")) as f:
+        theirs = UniWAMConfig.from_dict(json.load(f)).tokenizer
+    if theirs != tokenizer_cfg:
+        raise ValueError(f"the tokenizer in {path!r} was built for {theirs}, not {tokenizer_cfg}")
+    from safetensors.torch import load_file
+
+    tensors = load_file(os.path.join(path, "model.safetensors"), device=str(device))
+    tokenizer = build_tokenizer(tokenizer_cfg).to(device)
+    tokenizer.load_state_dict({k[len("tokenizer."):]: v.float() for k, v in tensors.items()
+                               if k.startswith("tokenizer.")}, strict=True)
+    return tokenizer
 
 
 def load_optimizer(path: str, optimizer: torch.optim.Optimizer, device="cpu") -> bool:

@@ -5,7 +5,17 @@ re-imposed (clean, sigma = 0) at every step so a new chunk continues the execute
 
 Modes: ``eager``; ``compile`` (``torch.compile(mode="reduce-overhead")`` of the tokenizer
 encoder, the prefill and the cached action step, compiled separately as in the report);
-``cudagraph`` (one CUDA graph of the whole encode + prefill + 10 steps for fixed shapes).
+``cudagraph`` (one CUDA graph of the whole encode + prefill + 10 steps for fixed shapes);
+``compile+cudagraph`` (the MoT layer compiled once, shared by all layers, inside that graph);
+``compilefull+cudagraph`` (static KV buffers, the whole 30-layer prefill and action step each
+compiled as one graph so elementwise work fuses across layer boundaries, inside the CUDA
+graph); ``autotune+cudagraph`` (the same with inductor's GEMM autotuning of the action step,
+whose Triton matmuls can take the bias/activation/residual epilogues and avoid split-K
+reduction kernels).
+
+Static KV (``static_kv=True``, implied by the last two modes): the prefill allocates each
+layer's K/V with the action slots after the context and every Euler step overwrites those
+slots in place, instead of concatenating context and action keys anew in every layer and step.
 """
 
 from __future__ import annotations
@@ -17,7 +27,9 @@ from .model import UniWAM
 
 __all__ = ["ActionSampler", "MODES", "compile_layers"]
 
-MODES = ("eager", "compile", "cudagraph", "compile+cudagraph", "compilefull+cudagraph")
+MODES = ("eager", "compile", "cudagraph", "compile+cudagraph", "compilefull+cudagraph",
+         "autotune+cudagraph")
+_STATIC_KV_MODES = ("compilefull+cudagraph", "autotune+cudagraph")
 
 
 def compile_layers(model: UniWAM, tokenizer=None) -> None:
@@ -35,13 +47,17 @@ def compile_layers(model: UniWAM, tokenizer=None) -> None:
 
 class ActionSampler:
     def __init__(self, model: UniWAM, tokenizer, steps: int = 10, mode: str = "eager",
-                 use_cache: bool = True):
+                 use_cache: bool = True, static_kv: bool | None = None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode != "eager" and not use_cache:
             raise ValueError("compile/cudagraph modes need use_cache=True")
+        if static_kv is None:
+            static_kv = mode in _STATIC_KV_MODES
+        if static_kv and not use_cache:
+            raise ValueError("static_kv=True needs use_cache=True")
         self.model, self.tokenizer, self.steps, self.mode = model, tokenizer, steps, mode
-        self.use_cache = use_cache
+        self.use_cache, self.static_kv = use_cache, bool(static_kv)
         self.k = model.cfg.train.sigma_k
         self.sigmas = [float(s) for s in inference_sigmas(steps, self.k)]
         self._encode = tokenizer.encode_current
@@ -54,10 +70,13 @@ class ActionSampler:
         elif mode == "compile+cudagraph":  # fused layer kernels, one manual graph for the call
             compile_layers(model, tokenizer)
             self._encode = tokenizer.encode_current
-        elif mode == "compilefull+cudagraph":  # whole prefill / step graphs (cross-layer fusion)
+        elif mode in _STATIC_KV_MODES:  # whole prefill / step graphs (cross-layer fusion)
             self._encode = torch.compile(tokenizer.encode_current, dynamic=False)
             self._prefill = torch.compile(model.prefill, dynamic=False)
-            self._step = torch.compile(model.action_step, dynamic=False)
+            # autotune only the step: its GEMMs are small (M = rows x H) and run 10x per call;
+            # the prefill's are large and bandwidth-bound, where cuBLAS is already good
+            step_mode = "max-autotune-no-cudagraphs" if mode == "autotune+cudagraph" else None
+            self._step = torch.compile(model.action_step, dynamic=False, mode=step_mode)
         self._graphs: dict = {}
 
     # ---------------------------------------------------------------------------------------
@@ -69,11 +88,12 @@ class ActionSampler:
             torch.compiler.cudagraph_mark_step_begin()
         lat = self._encode(frame)  # (B, C, 1, h, w)
         args = (counts, lat, text_ids, text_mask, state, state_valid)
-        if self.use_cache:
-            cache = self._prefill(*args)
         x = {s: v.float().clone() for s, v in noise.items()}  # integrate in fp32
         B = lat.shape[0]
         Hz = next(iter(x.values())).shape[1]
+        if self.use_cache:
+            reserve = model.action_tokens(Hz) if self.static_kv else 0
+            cache = self._prefill(*args, reserve=reserve)
         if P:
             for s in x:
                 x[s][:, :P] = prefix[s][:, :P].float()

@@ -245,6 +245,9 @@ class KVCache:
     cv: list[torch.Tensor | None]
     ctx_mask: torch.Tensor  # (B, 1, 1, Lc) bool
     counts: dict[str, int]
+    # Static-KV mode (``prefill(reserve=Na)``): k/v are (B, h, n_ctx + Na, hd) buffers whose
+    # tail the action step overwrites in place, so no step concatenates the context again.
+    n_ctx: int | None = None
 
 
 class MoTLayer(nn.Module):
@@ -315,15 +318,17 @@ class MoTLayer(nn.Module):
         return x
 
     def forward(self, xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, past=None, ctx_a_kv=None,
-                rows=None):
+                rows=None, kv_at=None):
         """Joint step. xv (B, Nv, Dv) or None, xa (B, Na, Da) or None.
 
         ``past`` = (k, v) (B, h, Np, hd) of already-computed context tokens placed *before* the
-        keys of this call. ``rows`` = {stream: B_s} routes action rows to their expert (arch
-        "separate" only). Returns (xv, xa, k_all, v_all).
+        keys of this call. With ``kv_at`` = Np, ``past`` is instead a (B, h, Np + N, hd) buffer
+        pair and this call's keys/values are written into its tail in place. ``rows`` =
+        {stream: B_s} routes action rows to their expert (arch "separate" only). Returns
+        (xv, xa, k_all, v_all).
         """
         qs, ks, vs, parts = [], [], [], []
-        if past is not None:
+        if past is not None and kv_at is None:
             ks.append(past[0])
             vs.append(past[1])
         todo = []
@@ -348,6 +353,10 @@ class MoTLayer(nn.Module):
         q = torch.cat(qs, 2) if len(qs) > 1 else qs[0]  # (B, h, Nq, hd)
         k = torch.cat(ks, 2) if len(ks) > 1 else ks[0]  # (B, h, Nk, hd)
         v = torch.cat(vs, 2) if len(vs) > 1 else vs[0]
+        if kv_at is not None:  # static KV: overwrite the buffers' tail, attend over all of it
+            past[0][:, :, kv_at:].copy_(k)
+            past[1][:, :, kv_at:].copy_(v)
+            k, v = past
         o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, h, Nq, hd)
         out = {"v": None, "a": None}
         off = 0
@@ -488,6 +497,10 @@ class UniWAM(nn.Module):
     def _tok_sigma(self, act_sigma: torch.Tensor) -> torch.Tensor:
         """(B, H) per-step action sigma -> (B, Na) per action token."""
         return torch.cat([act_sigma, act_sigma], 1) if self.arch == "concat" else act_sigma
+
+    def action_tokens(self, H: int) -> int:
+        """Action tokens per row for horizon H (the static-KV slots a step writes)."""
+        return 2 * H if self.arch == "concat" else H
 
     def _act_index(self, H: int) -> list[int]:
         """Horizon step of every action token of a row (arch "concat": nav steps, manip steps)."""
@@ -634,8 +647,12 @@ class UniWAM(nn.Module):
 
     # --- cached inference --------------------------------------------------------------------
     @torch.no_grad()
-    def prefill(self, counts, lat_cur, text_ids, text_mask, state, state_valid) -> KVCache:
-        """Run V_t and the learnable tokens through every layer once; keep their K/V."""
+    def prefill(self, counts, lat_cur, text_ids, text_mask, state, state_valid,
+                reserve: int = 0) -> KVCache:
+        """Run V_t and the learnable tokens through every layer once; keep their K/V.
+
+        ``reserve`` = Na > 0 allocates Na action slots after the context in every layer's K/V
+        (static-KV mode, shapes fixed for CUDA graphs); ``action_step`` then writes there."""
         B = lat_cur.shape[0]
         dev = lat_cur.device
         n = self.cfg.model.n_learnable
@@ -651,11 +668,15 @@ class UniWAM(nn.Module):
             cka = layer.action_ctx_kv(ctx, rows)
             xv, xa, k, v = layer(xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, ctx_a_kv=cka,
                                  rows=rows)
+            if reserve:  # (B, h, Nc, hd) -> (B, h, Nc + reserve, hd), tail zeroed
+                tail = k.new_zeros(*k.shape[:2], reserve, k.shape[3])
+                k, v = torch.cat([k, tail], 2), torch.cat([v, tail], 2)
             ks.append(k)
             vs.append(v)
             cks.append(None if cka is None else cka[0])
             cvs.append(None if cka is None else cka[1])
-        return KVCache(ks, vs, cks, cvs, ctx_mask, dict(counts))
+        n_ctx = (ks[0].shape[2] - reserve) if reserve else None
+        return KVCache(ks, vs, cks, cvs, ctx_mask, dict(counts), n_ctx)
 
     def action_step(self, cache: KVCache, actions: dict[str, torch.Tensor],
                     act_sigma: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -664,12 +685,17 @@ class UniWAM(nn.Module):
         xa = self._encode_actions(actions, counts)  # (B, Na, Da)
         H = act_sigma.shape[1]
         emb_a, mod_a = self._action_time(self._tok_sigma(act_sigma), counts)  # (B, Na, ...)
-        mask = self._mask(("step", cache.k[0].shape[2], H), xa.device)
+        Nc = cache.k[0].shape[2] if cache.n_ctx is None else cache.n_ctx
+        if cache.n_ctx is not None and cache.k[0].shape[2] != Nc + xa.shape[1]:
+            raise ValueError(f"static KV cache has {cache.k[0].shape[2] - Nc} action slots, "
+                             f"this step has {xa.shape[1]} action tokens")
+        mask = self._mask(("step", Nc, H), xa.device)
         rows = self._rows(counts)
         for i, layer in enumerate(self.layers):
             ckv = (cache.ck[i], cache.cv[i]) if cache.ck[i] is not None else None
             _, xa, _, _ = layer(None, xa, None, mod_a, None, cache.ctx_mask, mask,
-                                past=(cache.k[i], cache.v[i]), ctx_a_kv=ckv, rows=rows)
+                                past=(cache.k[i], cache.v[i]), ctx_a_kv=ckv, rows=rows,
+                                kv_at=cache.n_ctx)
         return self._decode_actions(xa, emb_a, counts)
 
     def param_counts(self) -> dict[str, int]:

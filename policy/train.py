@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--log-every", type=int, default=None)
     p.add_argument("--ckpt-every", type=int, default=None)
+    p.add_argument("--tokenizer-from", default=None, metavar="CKPT_DIR",
+                   help="take the frozen video tokenizer from this checkpoint (same tokenizer "
+                        "config) and skip tokenizer training, so several runs share one")
     p.add_argument("--compile", action="store_true", help="torch.compile each packed MoT layer")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--variant", action="append", default=[], metavar="NAME",
@@ -206,6 +209,13 @@ def main(argv: list[str] | None = None) -> int:
         model = UniWAM(cfg).to(device)
         tokenizer = build_tokenizer(cfg.tokenizer).to(device)
         stats = compute_norm_stats(sources, cfg, seed=args.seed)
+        if args.tokenizer_from:
+            from .checkpoint import load_tokenizer
+
+            tokenizer = load_tokenizer(args.tokenizer_from, cfg.tokenizer, device)
+            state["tokenizer_trained"] = True
+            state["tokenizer_from"] = os.path.abspath(args.tokenizer_from)
+            save_checkpoint(args.out, model, tokenizer, cfg, stats, state)
     if not state.get("tokenizer_trained"):
         train_tokenizer(tokenizer, sampler, cfg, args.seed, device, args.out, progress)
         state["tokenizer_trained"] = True

@@ -143,10 +143,49 @@ def test_cached_inference_equals_uncached(model):
     def cached(x, a_sig):
         return model.action_step(cache, x, a_sig)
 
+    static = model.prefill(**args, reserve=cfg.model.horizon)  # action slots after the context
+    assert static.k[0].shape[2] == cache.k[0].shape[2] + cfg.model.horizon
+
+    def cached_static(x, a_sig):
+        return model.action_step(static, x, a_sig)
+
     for P in (0, 3):
         a = euler_sample(uncached, noise, 10, prefix=prefix, prefix_len=P)
         b = euler_sample(cached, noise, 10, prefix=prefix, prefix_len=P)
+        c = euler_sample(cached_static, noise, 10, prefix=prefix, prefix_len=P)
         for s in a:
             torch.testing.assert_close(b[s], a[s], atol=1e-5, rtol=0)
+            torch.testing.assert_close(c[s], b[s], atol=1e-6, rtol=0)
             if P:
                 torch.testing.assert_close(b[s][:, :P], prefix[s][:, :P])
+    # a step whose token count does not match the reserved slots is refused by name
+    short = {s: v[:, :4] for s, v in noise.items()}
+    with pytest.raises(ValueError, match="action slots"):
+        model.action_step(static, short, torch.zeros(3, 4))
+
+
+@torch.no_grad()
+def test_static_kv_sampler_equals_default_sampler(model):
+    """The sampler's static-KV path (what the compiled CUDA-graph modes run) returns the same
+    chunk as the concatenating cache, prefix included, and refuses it without a cache."""
+    from uniwam_policy.inference import ActionSampler
+
+    cfg = model.cfg
+    tok = build_tokenizer(cfg.tokenizer).eval()
+    g = torch.Generator().manual_seed(4)
+    counts = {"manip": 1, "nav": 2}
+    frame = torch.rand(3, 3, *cfg.tokenizer.canvas_hw, generator=g) * 2 - 1
+    ids, tmask = model.text.tokenize(["a", "b c", "d"])
+    state, sv = torch.randn(3, cfg.model.state_dim, generator=g), torch.ones(3, dtype=torch.bool)
+    noise = {s: torch.randn(n, cfg.model.horizon, STREAM_DIMS[s], generator=g)
+             for s, n in counts.items()}
+    prefix = {s: torch.randn_like(v) for s, v in noise.items()}
+    ref = ActionSampler(model, tok, 10)
+    fast = ActionSampler(model, tok, 10, static_kv=True)
+    for P in (0, 2):
+        a = ref(counts, frame, ids, tmask, state, sv, noise, prefix, P)
+        b = fast(counts, frame, ids, tmask, state, sv, noise, prefix, P)
+        for s in a:
+            torch.testing.assert_close(b[s], a[s], atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="static_kv"):
+        ActionSampler(model, tok, 10, use_cache=False, static_kv=True)

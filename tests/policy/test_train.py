@@ -102,3 +102,21 @@ def test_export_checkpoint_bf16_loads_close_to_fp32(runs, tmp_path):
         torch.testing.assert_close(q, p, atol=2e-2, rtol=1e-2)
     with pytest.raises(ValueError, match="differ"):
         export_checkpoint(a, a)
+
+
+def test_tokenizer_from_shares_the_frozen_tokenizer(runs, tmp_path):
+    a = runs[0]
+    out = str(tmp_path / "shared_tok")
+    # a different variant and seed, same tokenizer config: no tokenizer phase, its weights reused
+    assert main(ARGS + ["--steps", "1", "--out", out, "--seed", "3", "--tokenizer-from", a,
+                        "--variant", "no_causal_mask"]) == 0
+    assert not os.path.exists(os.path.join(out, "tokenizer_log.jsonl"))
+    wa, wo = load_file(os.path.join(a, "model.safetensors")), load_file(
+        os.path.join(out, "model.safetensors"))
+    tok_keys = [k for k in wa if k.startswith("tokenizer.")]
+    assert tok_keys and all(torch.equal(wa[k], wo[k]) for k in tok_keys)
+    state = json.load(open(os.path.join(out, "train_state.json")))
+    assert state["tokenizer_from"] == os.path.abspath(a) and state["step"] == 1
+    with pytest.raises(ValueError, match="tokenizer in"):  # another canvas: refused by name
+        main(["--preset", "small", "--data", "synthetic:1:1:40", "--steps", "1", "--no-progress",
+              "--out", str(tmp_path / "bad"), "--tokenizer-from", a])

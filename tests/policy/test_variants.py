@@ -205,13 +205,18 @@ def test_cached_inference_equals_uncached(name):
     noise = inp["actions"]
     prefix = {s: torch.randn_like(v) for s, v in noise.items()}
     cache = m.prefill(**args)
+    # static KV: the action slots after the context are overwritten in place at every step
+    static = m.prefill(**args, reserve=m.action_tokens(m.cfg.model.horizon))
     for P in (0, 3):
         a = euler_sample(lambda x, sg: m(actions=x, act_sigma=sg, **args)[1], noise, 4,
                          prefix=prefix, prefix_len=P)
         b = euler_sample(lambda x, sg: m.action_step(cache, x, sg), noise, 4, prefix=prefix,
                          prefix_len=P)
+        c = euler_sample(lambda x, sg: m.action_step(static, x, sg), noise, 4, prefix=prefix,
+                         prefix_len=P)
         for s in a:
             torch.testing.assert_close(b[s], a[s], atol=1e-5, rtol=0)
+            torch.testing.assert_close(c[s], b[s], atol=1e-6, rtol=0)
 
 
 def _nav_episode(poses):
