@@ -115,12 +115,12 @@ def worker(a) -> None:
     t0 = time.perf_counter()
     for _ in range(a.iters):
         loss = step()
-    float(loss)
+    float(loss.detach())
     if dev.type == "cuda":
         torch.cuda.synchronize()
     dist.barrier()
     dt = time.perf_counter() - t0
-    t = torch.tensor([dt], dtype=torch.float64)
+    t = torch.tensor([dt], dtype=torch.float64, device=dev)  # NCCL reduces only CUDA tensors
     dist.all_reduce(t, op=dist.ReduceOp.MAX)
     dt = float(t)
     if env.is_main:
@@ -244,7 +244,10 @@ def main(argv=None) -> int:
         key = "tiny"
     out["runs"] = runs
     one, many = runs.get(f"{key}_ddp_1", {}), runs.get(f"{key}_ddp_{n}", {})
-    if "samples_per_s" in one and "samples_per_s" in many:
+    if n == 1:
+        out["scaling_efficiency"] = None  # one process: nothing to scale against
+        out["note"] += "; one GPU only: no scaling efficiency"
+    elif "samples_per_s" in one and "samples_per_s" in many:
         out["scaling_efficiency"] = round(many["samples_per_s"] / (n * one["samples_per_s"]), 3)
         out["speedup"] = round(many["samples_per_s"] / one["samples_per_s"], 3)
     pf = runs.get(f"paper_fsdp_{n}", {})

@@ -73,5 +73,12 @@ def test_report_merges_runs_with_shared_starts(tmp_path, capsys):
     by = {r["name"]: r["summary"] for r in data["rows"]}
     assert by["expert"]["E_pos_cm"]["overall"] < by["zero"]["E_pos_cm"]["overall"]
     assert (tmp_path / "rep" / "trajectories_grid.png").stat().st_size > 10_000
+    # bootstrap intervals, paired with the first run (same starts): zero minus expert > 0
+    iv = {r["name"]: r for r in data["intervals"]}
+    assert iv["zero"]["paired_with"] == "expert" and iv["zero"]["E_pos"]["diff"] > 0
+    assert iv["expert"]["E_pos"]["diff"] == 0.0 and "vs expert" in md
+    assert main(["report", str(tmp_path / "expert"), str(tmp_path / "zero"), "--out",
+                 str(tmp_path / "rep3"), "--names", "E,Z"]) == 0
+    assert "| Z |" in (tmp_path / "rep3" / "report.md").read_text()
     assert main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "r2")]) == 2
     assert "results.json" in capsys.readouterr().err

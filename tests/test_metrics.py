@@ -6,6 +6,7 @@ import pytest
 from uniwam_sim import metrics
 from uniwam_sim.metrics import (
     integrate_velocities,
+    overall_bootstrap,
     is_near_zero,
     range_of,
     summarize,
@@ -96,3 +97,46 @@ def test_summary_overall_is_mean_of_present_ranges():
     s2 = summarize([dict(e, success=i == 0) for i, e in enumerate(eps)])
     assert s2["success"]["n"] == 3 and s2["success"]["rate"] == pytest.approx(1 / 3)
     assert metrics.RANGES == ("short", "mid", "long")
+
+
+def _nav_records(pos_cm, seed=0):
+    rng = np.random.default_rng(seed)
+    ranges = ["short", "mid", "long"]
+    return [{"index": i, "seed": 100 + i, "range": ranges[i % 3], "pos_error_m": p / 100.0,
+             "head_error_rad": float(rng.uniform(-0.5, 0.5))} for i, p in enumerate(pos_cm)]
+
+
+def test_overall_bootstrap_interval_and_paired_difference():
+    rng = np.random.default_rng(0)
+    base = rng.uniform(20, 300, size=60)
+    a = _nav_records(base)
+    shifted = _nav_records(base + 10.0)  # the same starts, every error 10 cm larger
+    res = overall_bootstrap(a)
+    assert res["overall"] == pytest.approx(summarize(a)["E_pos_cm"]["overall"])
+    lo, hi = res["ci"]
+    assert lo < res["overall"] < hi and hi - lo > 10  # 60 spread-out errors: a wide interval
+    paired = overall_bootstrap(shifted, a)
+    # pairing cancels the starts' spread: the difference is exactly 10 cm in every draw
+    assert paired["diff"] == pytest.approx(10.0)
+    assert paired["diff_ci"] == pytest.approx([10.0, 10.0])
+    assert overall_bootstrap(a, seed=1)["ci"] != res["ci"]  # seeded, not fixed
+    assert overall_bootstrap(a)["ci"] == res["ci"]
+    few = overall_bootstrap(_nav_records(base[:9]))
+    assert few["ci"][1] - few["ci"][0] > hi - lo  # fewer episodes, wider interval
+    head = overall_bootstrap(a, metric="E_head")
+    assert 0 <= head["ci"][0] <= head["overall"] <= head["ci"][1] <= 30
+
+
+def test_overall_bootstrap_refuses_bad_input():
+    a = _nav_records([10.0, 20.0, 30.0])
+    other = _nav_records([10.0, 20.0, 30.0])
+    other[1]["seed"] = 999
+    with pytest.raises(ValueError, match="same starts"):
+        overall_bootstrap(a, other)
+    with pytest.raises(KeyError, match="unknown metric 'SR'"):  # UnknownNameError
+        overall_bootstrap(a, metric="SR")
+    with pytest.raises(ValueError, match="no episode has a range"):
+        overall_bootstrap([{"range": None, "success": True}])
+    with pytest.raises(ValueError, match="n_boot"):
+        overall_bootstrap(a, n_boot=10)
+

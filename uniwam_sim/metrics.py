@@ -23,6 +23,7 @@ __all__ = [
     "is_near_zero",
     "range_of",
     "summarize",
+    "overall_bootstrap",
     "wilson_interval",
 ]
 
@@ -137,3 +138,67 @@ def summarize(episodes: Iterable[Mapping]) -> dict:
         "counts": {r: len(pos[r]) for r in RANGES} | {"total": len(episodes)},
         "success": success,
     }
+
+
+def _errors_by_range(episodes, metric: str) -> dict[str, np.ndarray]:
+    """{range: (n,) errors} in cm ("E_pos") or degrees ("E_head") of the ranged episodes."""
+    out: dict[str, list[float]] = {r: [] for r in RANGES}
+    for ep in episodes:
+        if ep.get("range") is None or ep.get("pos_error_m") is None:
+            continue
+        r = check_name("range", ep["range"], RANGES)
+        if metric == "E_pos":
+            out[r].append(float(ep["pos_error_m"]) * 100.0)
+        else:
+            out[r].append(math.degrees(abs(float(ep["head_error_rad"]))))
+    return {r: np.asarray(v) for r, v in out.items()}
+
+
+def overall_bootstrap(episodes: Iterable[Mapping], reference: Iterable[Mapping] | None = None, *,
+                      metric: str = "E_pos", n_boot: int = 4000, seed: int = 0,
+                      level: float = 0.95) -> dict:
+    """Bootstrap interval of the Overall error (mean of the range means), resampling episodes
+    within each range so every draw keeps the range counts.
+
+    With ``reference`` (another policy's records from the *same* starts, in the same order: the
+    evaluator's episode ``index``), also the paired interval of Overall(episodes) -
+    Overall(reference): each draw resamples episode indices and takes both policies' errors at
+    them, so the shared difficulty of a start cancels. Units: cm (``E_pos``) or degrees
+    (``E_head``). Returns ``{"overall", "ci", "diff", "diff_ci"}`` (diff keys only with a
+    reference).
+    """
+    check_name("metric", metric, ("E_pos", "E_head"))
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1); got {level}")
+    if n_boot < 100:
+        raise ValueError(f"n_boot must be >= 100 for a stable interval; got {n_boot}")
+    episodes = list(episodes)
+    a = _errors_by_range(episodes, metric)
+    present = [r for r in RANGES if len(a[r])]
+    if not present:
+        raise ValueError("no episode has a range and a position error (navigation episodes needed)")
+    b = None
+    if reference is not None:
+        reference = list(reference)
+        ka = [(ep.get("index"), ep.get("seed")) for ep in episodes]
+        kb = [(ep.get("index"), ep.get("seed")) for ep in reference]
+        if ka != kb:
+            raise ValueError("paired intervals need the reference evaluated from the same starts "
+                             "in the same order (episode index and seed differ)")
+        b = _errors_by_range(reference, metric)
+    rng = np.random.default_rng(seed)
+    draws = {r: rng.integers(0, len(a[r]), size=(n_boot, len(a[r]))) for r in present}
+
+    def overall(x, idx=None):
+        return np.mean([x[r][idx[r]].mean(-1) if idx else x[r].mean() for r in present], 0)
+
+    lo_q, hi_q = 50 * (1 - level), 50 * (1 + level)
+    boot = overall(a, draws)  # (n_boot,)
+    out = {"overall": float(overall(a)), "ci": [float(np.percentile(boot, lo_q)),
+                                                float(np.percentile(boot, hi_q))]}
+    if b is not None:
+        d = boot - overall(b, draws)
+        out["diff"] = float(overall(a) - overall(b))
+        out["diff_ci"] = [float(np.percentile(d, lo_q)), float(np.percentile(d, hi_q))]
+    return out
+

@@ -2,7 +2,9 @@
 
 Reads each run's ``results.json`` and writes, under ``--out``:
 - ``report.md``: E_pos (cm) / E_head (deg) by range and success rates with 95% Wilson intervals,
-  one row per run;
+  one row per run; then Overall E_pos / E_head with 95% bootstrap intervals (resampled within
+  each range) and, for runs from the same starts as the first run, the paired difference to it
+  with its interval (the first run is the reference);
 - ``report.json``: the same numbers;
 - ``trajectories_grid.png``: one panel per shared initial configuration (up to 24), every run's
   path overlaid, like the report's 24-scene figure (start ○, MAP ★, terminal heading arrows).
@@ -17,7 +19,7 @@ import math
 import os
 from pathlib import Path
 
-__all__ = ["load_run", "merge_runs", "register"]
+__all__ = ["intervals", "load_run", "merge_runs", "register"]
 
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 
@@ -91,10 +93,53 @@ def _plot_grid(runs: list[dict], names: list[str], shared: list[str], path: Path
     os.replace(tmp, path)
 
 
-def report(run_dirs: list[str], out: str | os.PathLike) -> dict:
+def intervals(runs: list[dict], names: list[str], n_boot: int = 4000) -> list[dict]:
+    """Per run: Overall E_pos / E_head with 95% bootstrap intervals and, where the run shares
+    the first run's starts (same episode indices and seeds), the paired difference to it."""
+    from .metrics import overall_bootstrap
+
+    ref = runs[0]["episodes"]
+    rows = []
+    for name, run in zip(names, runs, strict=True):
+        eps = run["episodes"]
+        if not any(e.get("range") for e in eps):
+            continue  # fixed-base runs have no position errors
+        paired = [(e.get("index"), e.get("seed")) for e in eps] == [
+            (e.get("index"), e.get("seed")) for e in ref]
+        row = {"name": name, "paired_with": names[0] if paired else None}
+        for metric in ("E_pos", "E_head"):
+            row[metric] = overall_bootstrap(eps, ref if paired else None, metric=metric,
+                                            n_boot=n_boot)
+        rows.append(row)
+    return rows
+
+
+def intervals_table(rows: list[dict]) -> str:
+    def ci(v, lo_hi, nd=1):
+        return f"{v:.{nd}f} [{lo_hi[0]:.{nd}f}, {lo_hi[1]:.{nd}f}]"
+
+    ref = next((r["paired_with"] for r in rows if r["paired_with"]), None)
+    lines = [f"| Run | Overall E_pos (cm) [95% CI] | vs {ref or 'reference'} | Overall E_head (deg) "
+             f"[95% CI] | vs {ref or 'reference'} |", "|---|---|---|---|---|"]
+    for r in rows:
+        cells = []
+        for m in ("E_pos", "E_head"):
+            b = r[m]
+            cells += [ci(b["overall"], b["ci"]),
+                      ci(b["diff"], b["diff_ci"]) if "diff" in b else "–"]
+        lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def report(run_dirs: list[str], out: str | os.PathLike, names: list[str] | None = None) -> dict:
     from .evaluate import results_table
 
     runs = [load_run(d) for d in run_dirs]
+    if names is not None:
+        if len(names) != len(runs):
+            raise ValueError(f"got {len(names)} names for {len(runs)} runs: {names}")
+        for r, n in zip(runs, names, strict=True):
+            r["_name"] = n
     merged = merge_runs(runs)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -112,12 +157,26 @@ def report(run_dirs: list[str], out: str | os.PathLike) -> dict:
         "|---|---|---|",
         *[f"| {n} | {r['summary']['counts']['total']} | `{d}` |" for n, r, d in zip(names, runs, run_dirs, strict=True)],
         "",
+    ]
+    ivals = intervals(runs, names)
+    if ivals:
+        md += [
+            "Overall errors with 95% bootstrap intervals (4,000 draws, episodes resampled within "
+            "each range). The difference columns are paired: both runs' errors at the same "
+            f"resampled starts, so a start's shared difficulty cancels; reference `{names[0]}`, "
+            "negative = lower error than it.",
+            "",
+            intervals_table(ivals),
+            "",
+        ]
+    md += [
         f"{len(merged['shared'])} initial configurations are shared by all runs"
         + (" (trajectory grid: `trajectories_grid.png`)." if merged["shared"] else "."),
         "",
     ]
     (out / "report.md").write_text("\n".join(md))
     (out / "report.json").write_text(json.dumps({"rows": [{"name": n, "summary": s} for n, s in merged["rows"]],
+                                                 "intervals": ivals,
                                                  "runs": list(map(str, run_dirs)), "shared": len(merged["shared"])},
                                                 indent=1))
     _plot_grid(runs, names, merged["shared"], out / "trajectories_grid.png")
@@ -127,7 +186,8 @@ def report(run_dirs: list[str], out: str | os.PathLike) -> dict:
 def _main(args) -> int:
     from .evaluate import results_table
 
-    merged = report(args.runs, args.out)
+    names = [n.strip() for n in args.names.split(",")] if args.names else None
+    merged = report(args.runs, args.out, names)
     print(results_table(merged["rows"]))
     print(f"\nwrote {args.out}/report.md, report.json" + (", trajectories_grid.png" if merged["shared"] else ""))
     return 0
@@ -137,4 +197,6 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("report", help="merge evaluation runs into the report's tables and figures")
     p.add_argument("runs", nargs="+", help="`uniwam-sim eval --out` directories")
     p.add_argument("--out", default="runs/report")
+    p.add_argument("--names", default=None, help="comma-separated row labels, one per run "
+                   "(default: each run's policy)")
     p.set_defaults(fn=_main)
