@@ -39,7 +39,7 @@ except ImportError:  # running from a checkout without the editable install
     _spec.loader.exec_module(_mod)
 
 from uniwam_policy.config import get_preset  # noqa: E402
-from uniwam_policy.inference import ActionSampler  # noqa: E402
+from uniwam_policy.inference import ActionSampler, capture_graph  # noqa: E402
 from uniwam_policy.model import STREAM_DIMS, UniWAM  # noqa: E402
 from uniwam_policy.objective import training_losses  # noqa: E402
 from uniwam_policy.tokenizer import build_tokenizer  # noqa: E402
@@ -136,15 +136,7 @@ def _preset(name):
 
 def _graph_ms(fn, iters, warmup):
     """Median / min ms of replaying one CUDA graph of ``fn`` (warmed up on a side stream)."""
-    s = torch.cuda.Stream()
-    s.wait_stream(torch.cuda.current_stream())
-    with torch.cuda.stream(s):
-        for _ in range(2):
-            fn()
-    torch.cuda.current_stream().wait_stream(s)
-    g = torch.cuda.CUDAGraph()
-    with torch.cuda.graph(g):
-        fn()
+    g, _ = capture_graph(fn)
     return _median_ms(g.replay, torch.device("cuda"), iters, warmup)
 
 
@@ -346,11 +338,12 @@ def main(argv=None):
 
     for pr in presets:
         pr, _, pm = pr.partition(":")  # e.g. "small:eager/cudagraph/compile+cudagraph"
-        def partial(res):
-            out["latency"] = done + [res]
+        done = list(out["latency"])  # presets finished so far
+
+        def partial(res, done=done):  # save the preset's modes as they finish
+            out["latency"] = [*done, res]
             dump()
 
-        done = list(out["latency"])
         res, model, cfg = bench_latency(pr, dev, dtype, pm.split("/") if pm else modes, a.iters,
                                         a.warmup, a.profile, deadline, a.eager_iters, partial)
         out["latency"] = done

@@ -25,7 +25,7 @@ import torch
 from .flow import inference_sigmas
 from .model import UniWAM
 
-__all__ = ["ActionSampler", "MODES", "compile_layers"]
+__all__ = ["ActionSampler", "MODES", "capture_graph", "compile_layers"]
 
 MODES = ("eager", "compile", "cudagraph", "compile+cudagraph", "compilefull+cudagraph",
          "autotune+cudagraph")
@@ -43,6 +43,21 @@ def compile_layers(model: UniWAM, tokenizer=None) -> None:
     if tokenizer is not None and not getattr(tokenizer, "_uniwam_compiled", False):
         tokenizer.encode_current = torch.compile(tokenizer.encode_current, dynamic=False)
         tokenizer._uniwam_compiled = True
+
+
+def capture_graph(fn, warmup: int = 2):
+    """Run ``fn`` ``warmup`` times on a side stream (allocations, compilation), then capture one
+    call in a CUDA graph. -> (graph, output of the captured call, valid after each replay)."""
+    s = torch.cuda.Stream()
+    s.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(s):
+        for _ in range(warmup):
+            fn()
+    torch.cuda.current_stream().wait_stream(s)
+    g = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(g):
+        out = fn()
+    return g, out
 
 
 class ActionSampler:
@@ -141,15 +156,7 @@ class ActionSampler:
                                  static["text_mask"], static["state"], static["state_valid"],
                                  static["noise"], static["prefix"], P)
 
-            s = torch.cuda.Stream()
-            s.wait_stream(torch.cuda.current_stream())
-            with torch.cuda.stream(s):
-                for _ in range(2):
-                    fn()
-            torch.cuda.current_stream().wait_stream(s)
-            g = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(g):
-                out = fn()
+            g, out = capture_graph(fn)
             self._graphs[key] = (g, static, out)
         g, static, out = self._graphs[key]
         static["frame"].copy_(frame)

@@ -6,8 +6,8 @@ import pytest
 from uniwam_sim import metrics
 from uniwam_sim.metrics import (
     integrate_velocities,
-    overall_bootstrap,
     is_near_zero,
+    overall_bootstrap,
     range_of,
     summarize,
     wilson_interval,
