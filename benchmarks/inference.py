@@ -145,7 +145,7 @@ def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
     with torch.no_grad():
         lat = smp._encode(frame)
         Hz = next(iter(noise.values())).shape[1]
-        reserve = smp.model.action_tokens(Hz) if smp.static_kv else 0
+        reserve = smp.kv_reserve(Hz)
         args = (counts, lat, ids, tmask, state, sv)
         cache = smp._prefill(*args, reserve=reserve)
         a_sig = torch.full((frame.shape[0], Hz), 0.5, device=frame.device)

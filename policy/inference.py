@@ -94,6 +94,10 @@ class ActionSampler:
             self._step = torch.compile(model.action_step, dynamic=False, mode=step_mode)
         self._graphs: dict = {}
 
+    def kv_reserve(self, H: int) -> int:
+        """Action slots the prefill reserves in each layer's K/V for horizon H (0: no static KV)."""
+        return self.model.action_tokens(H) if self.static_kv else 0
+
     # ---------------------------------------------------------------------------------------
     @torch.no_grad()
     def _run(self, counts, frame, text_ids, text_mask, state, state_valid, noise, prefix, P):
@@ -107,8 +111,7 @@ class ActionSampler:
         B = lat.shape[0]
         Hz = next(iter(x.values())).shape[1]
         if self.use_cache:
-            reserve = model.action_tokens(Hz) if self.static_kv else 0
-            cache = self._prefill(*args, reserve=reserve)
+            cache = self._prefill(*args, reserve=self.kv_reserve(Hz))
         if P:
             for s in x:
                 x[s][:, :P] = prefix[s][:, :P].float()

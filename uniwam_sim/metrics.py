@@ -112,17 +112,11 @@ def summarize(episodes: Iterable[Mapping]) -> dict:
     overall is the mean of the ranges present (the report's "Overall").
     """
     episodes = list(episodes)
-    pos: dict[str, list[float]] = {r: [] for r in RANGES}
-    head: dict[str, list[float]] = {r: [] for r in RANGES}
-    for ep in episodes:
-        if ep.get("range") is None or ep.get("pos_error_m") is None:
-            continue  # fixed-base manipulation: success only
-        r = check_name("range", ep["range"], RANGES)
-        pos[r].append(float(ep["pos_error_m"]) * 100.0)
-        head[r].append(math.degrees(abs(float(ep["head_error_rad"]))))
+    pos = _errors_by_range(episodes, "E_pos")  # fixed-base manipulation: success only
+    head = _errors_by_range(episodes, "E_head")
 
-    def by_range(values: dict[str, list[float]]) -> dict:
-        out = {r: (float(np.mean(v)) if v else None) for r, v in values.items()}
+    def by_range(values: dict[str, np.ndarray]) -> dict:
+        out = {r: (float(np.mean(v)) if len(v) else None) for r, v in values.items()}
         present = [out[r] for r in RANGES if out[r] is not None]
         out["overall"] = float(np.mean(present)) if present else None
         return out
