@@ -10,7 +10,9 @@
 #
 # Writes $OUT/ablation_train.json and $OUT/ablations_mapnav.json (rows: arm, variant, steps, loss,
 # E_pos / E_head by range, stops, wall). Knobs: ARMS, STEPS, TRAIN_MIN (per-arm wall-clock cap),
-# EPISODES, EVAL_WORKERS, WORK, DEVICE. A toy local run:
+# EPISODES, EVAL_WORKERS, WORK, DEVICE, STANDSTILL (0 skips the stand-still row). An arm is a
+# variant name of uniwam_policy.variants, `base`, or `fracNN`: UniWAM-Base on NN % of the MAP-Data
+# targets (experiments.mapdata_subset; nested, same steps and batch). A toy local run:
 #   PHASE=train SCENES=1 EPT=1 ARMS="base no_bbox" STEPS=2 DEVICE=cpu PY=.venv/bin/python bash scripts/mapnav_ablations.sh
 set -uo pipefail
 OUT=${OUT:-/tmp/abl_out}; mkdir -p "$OUT"
@@ -26,27 +28,39 @@ train)
   [ -d "$WORK/npz" ] || { source scripts/_mapdata_small.sh || exit 1; }
   t1=$(date +%s)
   for arm in $ARMS; do
-    v=(); [ "$arm" != base ] && v=(--variant "$arm")
+    v=(); data="$WORK/npz"
+    case "$arm" in
+    base) ;;
+    frac[0-9]*)  # MAP-Data scaling arm: the first NN % of the targets (nested subsets), same budget
+      data=$($PY -c "import sys; from uniwam_policy.experiments import mapdata_subset as m; \
+print(m([sys.argv[1]], int(sys.argv[2]) / 100, sys.argv[3])['dir'])" "$WORK/npz" "${arm#frac}" "$WORK/frac") \
+        || { echo "$arm: no data subset" >&2; continue; }
+      [ "$data" != None ] || { echo "$arm: the subset is empty (navigation-only data)" >&2; continue; } ;;
+    *) v=(--variant "$arm") ;;
+    esac
     # two CPU threads each: the arms share the host's cores and the one GPU
-    OMP_NUM_THREADS=2 $PY -m uniwam_policy.train --preset small --data "$WORK/npz" --steps "$STEPS" \
+    OMP_NUM_THREADS=2 $PY -m uniwam_policy.train --preset small --data "$data" --steps "$STEPS" \
       --seed 0 "${v[@]}" --out "$WORK/arm_$arm" --device "$DEVICE" --tokenizer-from "$TOK" \
       --no-progress --max-minutes "$TRAIN_MIN" > "$WORK/train_$arm.log" 2>&1 &
   done
   wait
   echo "train ($(echo $ARMS | wc -w) arms side by side): $(( $(date +%s) - t1 )) s"
   $PY - <<'PY'
-import json, os
+import glob, json, os
 work, rows = os.environ["WORK"], {}
 for arm in os.environ["ARMS"].split():
     d = os.path.join(work, f"arm_{arm}")
     try:
         state = json.load(open(os.path.join(d, "train_state.json")))
         log = [json.loads(x) for x in open(os.path.join(d, "train_log.jsonl"))]
+        if not log:
+            raise OSError("no training steps logged")
     except OSError as e:
         rows[arm] = {"error": str(e), "log_tail": open(os.path.join(work, f"train_{arm}.log")).read()[-800:]}
         continue
     last = log[-5:]
-    rows[arm] = {"steps": state["step"], "variants": state.get("variants", []),
+    n_files = len(glob.glob(os.path.join(work, "frac", f"frac{arm[4:].zfill(3)}-*", "*.npz"))) if arm.startswith("frac") else None
+    rows[arm] = {"steps": state["step"], "variants": state.get("variants", []), "npz_files": n_files,
                  "loss_first": log[0], "loss_last": {k: sum(r[k] for r in last) / len(last)
                                                     for k in last[0] if k != "step"}}
 json.dump(rows, open(os.path.join(os.environ["OUT"], "ablation_train.json"), "w"), indent=1)
@@ -64,7 +78,9 @@ work, out = os.environ["WORK"], os.environ["OUT"]
 n, workers, dev = int(os.environ["EPISODES"]), int(os.environ["EVAL_WORKERS"]), os.environ["DEVICE"]
 res = {"task": "map-nav", "embodiment": "cobot_magic", "episodes": n, "seed": 0, "rows": {}}
 path = os.path.join(out, "ablations_mapnav.json")
-arms = [(a, os.path.join(work, f"arm_{a}")) for a in os.environ["ARMS"].split()] + [("stand-still", "zero")]
+arms = [(a, os.path.join(work, f"arm_{a}")) for a in os.environ["ARMS"].split()]
+if os.environ.get("STANDSTILL", "1") == "1":  # STANDSTILL=0: the reference row is already scored
+    arms.append(("stand-still", "zero"))
 for arm, pol in arms:
     t = time.time()
     try:
