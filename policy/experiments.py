@@ -447,12 +447,14 @@ def _count(items) -> dict:
 
 
 def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, on_error: str = "raise",
-              log: Callable[[str], None] | None = None) -> dict:
+              log: Callable[[str], None] | None = None, train_only: bool = False) -> dict:
     """Train and evaluate every arm of ``study`` (skipping what the cache already holds).
 
     Returns the results dict (also written to ``out_dir/results.json`` and, as
     :func:`results_table`, ``out_dir/results.md``). ``on_error="record"`` turns a failing arm
-    into an ``error`` row and goes on; ``"raise"`` (default) re-raises.
+    into an ``error`` row and goes on; ``"raise"`` (default) re-raises. ``train_only`` trains
+    the arms and scores nothing (reference rows are skipped): several processes sharing one
+    ``cache_dir`` can train arms side by side, and a later call evaluates from the cache.
     """
     from uniwam_sim import metrics
 
@@ -476,6 +478,10 @@ def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, 
         if missing:
             row.update(status="skipped", note=f"variant {', '.join(missing)} not in uniwam_policy.variants.NAMES yet")
             log(f"skip {arm.label!r}: {row['note']}")
+            rows.append(row)
+            continue
+        if train_only and arm.kind != "train":
+            row.update(status="skipped", note="train_only")
             rows.append(row)
             continue
         try:
@@ -508,7 +514,7 @@ def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, 
                 eval_root = cache / "reference" / arm.kind
                 step_tag = "ref"
             records = []
-            for task in study.tasks:
+            for task in () if train_only else study.tasks:
                 # Results do not depend on the worker count (episode seeds come from (seed, index)).
                 ekey = _hash({"env": _eval_kwargs(study), "video": study.video,
                               "device": study.eval_device or study.device})
@@ -518,7 +524,7 @@ def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, 
                 row["tasks"][task] = _task_entry(task, res, eval_dir)
                 row["eval_wall_s"] += float(res.get("wall_s") or 0.0)
                 records += res["episodes"]
-            row["summary"] = metrics.summarize(records)
+            row["summary"] = metrics.summarize(records) if records else None
         except Exception as e:  # noqa: BLE001 - recorded per arm when asked
             if on_error == "raise":
                 raise

@@ -1,0 +1,73 @@
+"""The stream-ablation study of scripts/stream_ablations.sh: one `uniwam_policy.experiments`
+Study, built the same way in every process so that all of them share one cache.
+
+    python scripts/_stream_study.py train ARM      # train one arm (side by side with the others)
+    python scripts/_stream_study.py eval ARM|ref   # score one arm (or the stand-still + expert rows)
+    python scripts/_stream_study.py table          # assemble every row from the cache
+
+Environment: WORK (data under $WORK/npz and $WORK/demos_npz/<task>, cache under $WORK/cache),
+OUT (results), ARMS, STEPS, TRAIN_MIN, EPT (episodes per task), EVAL_WORKERS (per process),
+DEVICE, TOK (the frozen tokenizer's checkpoint), TASKS.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+from uniwam_policy import experiments as ex
+from uniwam_policy.experiments import Arm, Study
+
+LABELS = {
+    "a_unified": "(a) unified tokens",
+    "b_separate": "(b) separate experts",
+    "c_concat": "(c) seq. concat.",
+    "d_mixed_joint": "(d) mixed-stream, joint",
+    "d_mixed_independent": "(d) mixed-stream, indep. (UniWAM-Base)",
+}
+
+
+def _arms(names: list[str]) -> list[Arm]:
+    out = []
+    for n in names:
+        if n == "ref":
+            out += [Arm.zero(), Arm.expert()]
+        elif n in LABELS:
+            out.append(Arm(LABELS[n], [n]))
+        else:
+            raise SystemExit(f"unknown arm {n!r}; valid: {', '.join(LABELS)}, ref")
+    return out
+
+
+def study(names: list[str]) -> Study:
+    env = os.environ
+    work = Path(env["WORK"])
+    tasks = tuple(env.get("TASKS", " ".join(ex.MM_TASKS)).split())
+    demos = tuple(str(work / "demos_npz" / t) for t in tasks if (work / "demos_npz" / t).is_dir())
+    return Study(
+        "stream_ablations", arms=_arms(names), preset="small", data=demos, mapdata=(str(work / "npz"),),
+        steps=int(env.get("STEPS", "1500")), tasks=tasks, episodes=int(env.get("EPT", "25")), seed=0,
+        device=env.get("DEVICE", "cuda"), max_minutes=float(env.get("TRAIN_MIN", "6")),
+        train_args=("--tokenizer-from", env.get("TOK", "checkpoints/uniwam-small-mapnav")),
+        eval_workers=int(env.get("EVAL_WORKERS", "3")), setting="one-session")
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] not in ("train", "eval", "table"):
+        raise SystemExit(__doc__)
+    cmd, env = argv[0], os.environ
+    cache, out = Path(env["WORK"]) / "cache", Path(env["OUT"])
+    if cmd == "table":
+        names = env.get("ARMS", " ".join(LABELS)).split() + ["ref"]
+        res = ex.run_study(study(names), out / "stream_ablations", cache_dir=cache, on_error="record")
+        print(ex.results_table(res))
+        return 0
+    name = argv[1]
+    ex.run_study(study([name]), out / "parts" / f"{cmd}_{name}", cache_dir=cache, on_error="record",
+                 train_only=cmd == "train")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
