@@ -82,3 +82,13 @@ def test_report_merges_runs_with_shared_starts(tmp_path, capsys):
     assert "| Z |" in (tmp_path / "rep3" / "report.md").read_text()
     assert main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "r2")]) == 2
     assert "results.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("n", [1, 8, 11, 20])
+def test_run_colors_are_distinct(n):
+    import matplotlib.colors as mcolors
+
+    from uniwam_sim.reports import run_colors
+
+    rgba = [mcolors.to_rgba(c) for c in run_colors(n)]
+    assert len(rgba) == n and len(set(rgba)) == n  # no two runs of one grid share a colour

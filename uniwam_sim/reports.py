@@ -24,6 +24,18 @@ __all__ = ["intervals", "load_run", "merge_runs", "register"]
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 
 
+def run_colors(n: int) -> list:
+    """``n`` distinct line colours, one per run: the eight above, or tab20's twenty beyond that
+    (a cycle would draw two runs of one grid in one colour)."""
+    if n <= len(_COLORS):
+        return list(_COLORS[:n])
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab20"]
+    order = [*range(0, 20, 2), *range(1, 20, 2)]  # the ten dark shades first, then the light ones
+    return [cmap(order[i % 20]) for i in range(n)]
+
+
 def load_run(run_dir: str | os.PathLike) -> dict:
     path = Path(run_dir) / "results.json"
     if not path.exists():
@@ -67,17 +79,18 @@ def _plot_grid(runs: list[dict], names: list[str], shared: list[str], path: Path
     rows = math.ceil(len(keys) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(2.7 * cols, 2.9 * rows), squeeze=False)
     by_key = [{_key(e): e for e in r["episodes"]} for r in runs]
+    colors = run_colors(len(runs))
     for ax, k in zip(axes.ravel(), keys, strict=False):
         for j, (lookup, name) in enumerate(zip(by_key, names, strict=True)):
             ep = lookup[k]
             if j == 0:
-                plot_episode(ax, ep, radius, label=name, color=_COLORS[j % len(_COLORS)])
+                plot_episode(ax, ep, radius, label=name, color=colors[j])
                 ax.set_title(f"{ep['category'].replace('_', ' ')}, {ep['start_distance_m']:.1f} m", fontsize=8)
             else:
                 import numpy as np
 
                 traj = np.asarray(ep["trajectory"])
-                c = _COLORS[j % len(_COLORS)]
+                c = colors[j]
                 ax.plot(traj[:, 0], traj[:, 1], color=c, lw=1.4, label=name)
                 end = traj[-1]
                 ax.annotate("", xy=(end[0] + 0.3 * math.cos(end[2]), end[1] + 0.3 * math.sin(end[2])), xytext=end[:2],
