@@ -28,14 +28,15 @@ DEMOS=${DEMOS:-25}
 case "${PHASE:-}" in
 data)
   t0=$(date +%s)
-  # the demos render through EGL beside the MAP-Data generators: one worker per task here
+  # the demos run beside the MAP-Data generators (so those get a longer cap, GEN_S=300)
+  export GEN_S=${GEN_S:-300}
   for T in $TASKS; do
     [ -f "$WORK/demos_npz/$T/.done" ] && continue
-    ( $PY -m uniwam_sim.cli demos --task "$T" --episodes "$DEMOS" --seed 0 --workers "${DEMO_WORKERS:-2}" \
+    ( $PY -m uniwam_sim.cli demos --task "$T" --episodes "$DEMOS" --seed 0 --workers "${DEMO_WORKERS:-3}" \
         --success-only --out "$WORK/demos/$T" --quiet \
       && $PY -m uniwam_sim.cli label-eef --data "$WORK/demos/$T" --workers 2 --quiet \
       && $PY -m uniwam_sim.cli export npz --data "$WORK/demos/$T" --out "$WORK/demos_npz/$T" \
-           --canvas-height 160 --canvas-width 192 \
+           --canvas-height 160 --canvas-width 192 --workers 4 \
       && touch "$WORK/demos_npz/$T/.done" ) > "$WORK/demos_$T.log" 2>&1 &
   done
   if [ "${SKIP_MAPDATA:-0}" != 1 ] && [ ! -d "$WORK/npz" ]; then  # _mapdata_small.sh reads EPT as MAP-Data episodes per target

@@ -111,3 +111,29 @@ def test_episode_is_deterministic(tmp_path):
     a = record_episode("single-tray", 7, tmp_path / "a.mcap", image_size=(64, 48), max_ticks=100)
     b = record_episode("single-tray", 7, tmp_path / "b.mcap", image_size=(64, 48), max_ticks=100)
     assert a == b and a["ticks"] == 100 and sha256(tmp_path / "a.mcap") == sha256(tmp_path / "b.mcap")
+
+
+def test_export_npz_workers_match_serial(tmp_path):
+    pytest.importorskip("torch")
+    d = tmp_path / "demos"
+    assert main(["demos", "--task", "single-tray", "--episodes", "2", "--seed", "3", "--out", str(d), "--width", "64",
+                 "--height", "48", "--max-ticks", "40", "--quiet"]) == 0
+    assert main(["label-eef", "--data", str(d), "--quiet"]) == 0
+    outs = {}
+    for w in (1, 2):
+        outs[w] = tmp_path / f"npz{w}"
+        assert main(["export", "npz", "--data", str(d), "--out", str(outs[w]), "--workers", str(w)]) == 0
+    names = sorted(p.name for p in outs[1].iterdir())
+    assert len([n for n in names if n.endswith(".npz")]) == 2 and names == sorted(p.name for p in outs[2].iterdir())
+    for n in names:
+        if n.endswith(".npz"):
+            a, b = np.load(outs[1] / n, allow_pickle=False), np.load(outs[2] / n, allow_pickle=False)
+            assert set(a.files) == set(b.files)
+            for k in a.files:
+                np.testing.assert_array_equal(a[k], b[k], err_msg=f"{n}:{k}")
+        else:
+            assert (outs[1] / n).read_text() == (outs[2] / n).read_text()
+    with pytest.raises(ValueError, match="workers must be an int >= 1"):
+        from uniwam_sim.datagen.export import export_npz
+
+        export_npz(d, tmp_path / "bad", workers=0)

@@ -38,7 +38,7 @@ def _export(args) -> int:
             if not (args.canvas_height and args.canvas_width):
                 raise ExportError("give both --canvas-height and --canvas-width (the model's tokenizer canvas_hw)")
             hw = (args.canvas_height, args.canvas_width)
-        paths = export_npz(args.data, args.out, canvas_hw=hw)
+        paths = export_npz(args.data, args.out, canvas_hw=hw, workers=args.workers)
         nav = sum(p.name.endswith(".nav.npz") for p in paths)
         print(f"wrote {len(paths)} npz episodes to {args.out} ({len(paths) - nav} manip, {nav} nav)")
     return 0
@@ -80,4 +80,5 @@ def register(sub) -> None:
     e.add_argument("--canvas-height", type=int, default=0,
                    help="npz: canvas height (default: the recorded image height); match the model's canvas_hw")
     e.add_argument("--canvas-width", type=int, default=0, help="npz: canvas width (default: the recorded image width)")
+    e.add_argument("--workers", type=int, default=1, help="npz: episodes exported in this many processes")
     e.set_defaults(fn=_export)

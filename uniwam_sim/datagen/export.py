@@ -186,28 +186,43 @@ def _save(path: Path, ep: dict) -> None:
     os.replace(tmp, path)
 
 
-def export_npz(data_dir, out_dir, canvas_hw: tuple[int, int] | None = None) -> list[Path]:
-    """Write the npz episodes of every manifest row (see the module docstring); returns their paths."""
+def _export_row(data_dir: Path, out_dir: Path, row: dict, canvas_hw) -> list[Path]:
+    """One manifest episode -> its ``.manip.npz`` (+ ``.nav.npz``) and ``.windows.json``."""
+    a = episode_arrays(data_dir / row["path"], canvas_hw, sha256=row.get("sha256"))
+    ep = {k: a[k] for k in ("frames", "eef", "arm_mask", "tracks", "track_vis", "state", "instruction", "active",
+                            "T_base_cam")}
+    ep["stream"] = "manip"
+    (out_dir / f"{row['id']}.npz").unlink(missing_ok=True)  # the single-stream name of earlier exports
+    p = out_dir / f"{row['id']}.manip.npz"
+    _save(p, ep)
+    paths = [p]
+    nav_p = out_dir / f"{row['id']}.nav.npz"
+    if a["nav"] is not None:
+        _save(nav_p, a["nav"])
+        paths.append(nav_p)
+    else:
+        nav_p.unlink(missing_ok=True)
+    (out_dir / f"{row['id']}.windows.json").write_text(json.dumps(a["windows"]))
+    return paths
+
+
+def export_npz(data_dir, out_dir, canvas_hw: tuple[int, int] | None = None, workers: int = 1) -> list[Path]:
+    """Write the npz episodes of every manifest row (see the module docstring); returns their
+    paths, in manifest order. ``workers`` > 1 exports episodes in that many processes (canvas
+    composition and compression are CPU-bound, several seconds per mobile episode)."""
+    if not isinstance(workers, int) or workers < 1:
+        raise ExportError(f"workers must be an int >= 1; got {workers!r}")
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for row in _rows(data_dir):
-        a = episode_arrays(data_dir / row["path"], canvas_hw, sha256=row.get("sha256"))
-        ep = {k: a[k] for k in ("frames", "eef", "arm_mask", "tracks", "track_vis", "state", "instruction", "active",
-                                "T_base_cam")}
-        ep["stream"] = "manip"
-        (out_dir / f"{row['id']}.npz").unlink(missing_ok=True)  # the single-stream name of earlier exports
-        p = out_dir / f"{row['id']}.manip.npz"
-        _save(p, ep)
-        paths.append(p)
-        nav_p = out_dir / f"{row['id']}.nav.npz"
-        if a["nav"] is not None:
-            _save(nav_p, a["nav"])
-            paths.append(nav_p)
-        else:
-            nav_p.unlink(missing_ok=True)
-        (out_dir / f"{row['id']}.windows.json").write_text(json.dumps(a["windows"]))
-    return paths
+    rows = _rows(data_dir)
+    if workers == 1 or len(rows) < 2:
+        return [p for row in rows for p in _export_row(data_dir, out_dir, row, canvas_hw)]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(workers, len(rows)), mp_context=mp.get_context("spawn")) as pool:
+        futs = [pool.submit(_export_row, data_dir, out_dir, row, canvas_hw) for row in rows]
+        return [p for f in futs for p in f.result()]
 
 
 def _video_key(rec: Recording, role: str) -> str:
