@@ -11,8 +11,9 @@
 # Writes $OUT/ablation_train.json and $OUT/ablations_mapnav.json (rows: arm, variant, steps, loss,
 # E_pos / E_head by range, stops, wall). Knobs: ARMS, STEPS, TRAIN_MIN (per-arm wall-clock cap),
 # EPISODES, EVAL_WORKERS, WORK, DEVICE, STANDSTILL (0 skips the stand-still row). An arm is a
-# variant name of uniwam_policy.variants, `base`, or `fracNN`: UniWAM-Base on NN % of the MAP-Data
-# targets (experiments.mapdata_subset; nested, same steps and batch). A toy local run:
+# variant name of uniwam_policy.variants, `base`, `seedN` (UniWAM-Base trained with seed N), or
+# `fracNN`: UniWAM-Base on NN % of the MAP-Data targets (experiments.mapdata_subset; nested, same
+# steps and batch). A toy local run:
 #   PHASE=train SCENES=1 EPT=1 ARMS="base no_bbox" STEPS=2 DEVICE=cpu PY=.venv/bin/python bash scripts/mapnav_ablations.sh
 set -uo pipefail
 OUT=${OUT:-/tmp/abl_out}; mkdir -p "$OUT"
@@ -28,9 +29,10 @@ train)
   [ -d "$WORK/npz" ] || { source scripts/_mapdata_small.sh || exit 1; }
   t1=$(date +%s)
   for arm in $ARMS; do
-    v=(); data="$WORK/npz"
+    v=(); data="$WORK/npz"; seed=0
     case "$arm" in
     base) ;;
+    seed[0-9]*) seed=${arm#seed} ;;  # UniWAM-Base with another training seed: the seed-to-seed spread
     frac[0-9]*)  # MAP-Data scaling arm: the first NN % of the targets (nested subsets), same budget
       data=$($PY -c "import sys; from uniwam_policy.experiments import mapdata_subset as m; \
 print(m([sys.argv[1]], int(sys.argv[2]) / 100, sys.argv[3])['dir'])" "$WORK/npz" "${arm#frac}" "$WORK/frac") \
@@ -40,7 +42,7 @@ print(m([sys.argv[1]], int(sys.argv[2]) / 100, sys.argv[3])['dir'])" "$WORK/npz"
     esac
     # two CPU threads each: the arms share the host's cores and the one GPU
     OMP_NUM_THREADS=2 $PY -m uniwam_policy.train --preset small --data "$data" --steps "$STEPS" \
-      --seed 0 "${v[@]}" --out "$WORK/arm_$arm" --device "$DEVICE" --tokenizer-from "$TOK" \
+      --seed "$seed" "${v[@]}" --out "$WORK/arm_$arm" --device "$DEVICE" --tokenizer-from "$TOK" \
       --no-progress --max-minutes "$TRAIN_MIN" > "$WORK/train_$arm.log" 2>&1 &
   done
   wait
