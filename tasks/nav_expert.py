@@ -26,7 +26,7 @@ class NavExpert:
         self.search_window = search_window
         self.realign_m = realign_m
         self.metadata = {"name": "expert", "streams": ["nav"], "interface": "pose", "privileged": True,
-                         "action_horizon": horizon}
+                         "action_horizon": horizon, "uses_images": False}
         self.reset()
 
     def reset(self) -> None:

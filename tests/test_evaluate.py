@@ -78,6 +78,24 @@ def test_stand_still_scores_its_true_distance(tmp_path):
     assert res["summary"]["E_pos_cm"]["overall"] > 50
 
 
+def test_policies_without_images_get_no_camera_observations(tmp_path):
+    from uniwam_sim.registry import make
+
+    env = make("map-nav", "cobot_magic", seed=3, observe_images=False)
+    obs, _ = env.reset(seed=3)
+    assert obs["images"] == {} and len(env.observation_space["images"].spaces) == 0
+    assert env.render().shape == (320, 384, 3)  # render() (videos, recorders) still renders
+    env.close()
+    with pytest.raises(ValueError, match="observe_images must be True or False"):
+        make("map-nav", "cobot_magic", observe_images="no")
+    # the stand-still episodes do not depend on whether the cameras were rendered
+    kw = dict(policy="zero", episodes=2, seed=3, video_episodes=())
+    skip = evaluate(EvalConfig(**kw), tmp_path / "skip", progress=False)
+    full = evaluate(EvalConfig(env_kwargs={"observe_images": True}, **kw), tmp_path / "full", progress=False)
+    for a, b in zip(skip["episodes"], full["episodes"], strict=True):
+        assert a["trajectory"] == b["trajectory"] and a["E_pos_cm"] == b["E_pos_cm"]
+
+
 def test_parallel_equals_serial(tmp_path):
     kw = dict(policy="expert", episodes=2, seed=11, video_episodes=())
     serial = evaluate(EvalConfig(workers=1, **kw), tmp_path / "s", progress=False)

@@ -58,6 +58,9 @@ class SimEnv(gym.Env):
     The task object (see :class:`uniwam_tasks.map_nav.MapNavTask`) chooses the scene, the target
     and the start pose at reset, and scores the episode; the env owns physics, control and
     rendering. ``task.streams`` names the streams the task uses ("nav", "manip").
+    ``observe_images=False`` leaves the camera images out of every observation (``obs["images"]``
+    is ``{}``): for policies that never look at them (stand still, the scripted experts), whose
+    episodes then cost no rendering; ``render()`` and the recorders still render.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
@@ -80,6 +83,7 @@ class SimEnv(gym.Env):
         privileged: bool = False,
         manip_frame: str = "camera",
         meshes: bool | str = False,
+        observe_images: bool = True,
     ):
         super().__init__()
         self.task = task
@@ -106,6 +110,9 @@ class SimEnv(gym.Env):
         self.execute_steps = execute_steps
         self.primitive_spec = primitive_spec or PrimitiveSpec()
         self.privileged = privileged
+        if not isinstance(observe_images, bool):
+            raise ValueError(f"observe_images must be True or False; got {observe_images!r}")
+        self.observe_images = observe_images
         self.controller = BaseController(self.embodiment.base, self.control_dt) if "nav" in self.streams else None
         self.arms = None  # ArmController, built with the scene when the task has the manip stream
         self.tick_hooks: list[Callable[[MobileEnv], None]] = []
@@ -119,7 +126,8 @@ class SimEnv(gym.Env):
         self.trajectory: list[np.ndarray] = []  # world base pose after every tick
         w, h = self.image_size
         obs_spaces = {
-            "images": gym.spaces.Dict({r: gym.spaces.Box(0, 255, (h, w, 3), np.uint8) for r in roles}),
+            "images": gym.spaces.Dict({r: gym.spaces.Box(0, 255, (h, w, 3), np.uint8)
+                                       for r in (roles if observe_images else ())}),
             "state": gym.spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float32),
             "instruction": gym.spaces.Text(max_length=512, charset=string.printable),
         }
@@ -269,7 +277,8 @@ class SimEnv(gym.Env):
         return self.renderer.render(self.data, self._cameras[self.roles[0]])
 
     def _obs(self) -> dict:
-        obs = {"images": self.render_images(), "state": self._state(), "instruction": self.episode["instruction"]}
+        obs = {"images": self.render_images() if self.observe_images else {}, "state": self._state(),
+               "instruction": self.episode["instruction"]}
         if self.arms is not None:  # lets a base-frame policy return camera-frame targets
             from .geometry import invert
 

@@ -169,9 +169,10 @@ _WORKER: dict = {}
 def _make_env(cfg: EvalConfig, policy):
     from .registry import make
 
+    kw = {"observe_images": bool(policy.metadata.get("uses_images", True))} | dict(cfg.env_kwargs)
     return make(cfg.task, cfg.embodiment, seed=cfg.seed, render_quality=cfg.render_quality,
                 execute_steps=cfg.execute_steps, nav_interface=policy.metadata.get("interface", "pose"),
-                privileged=bool(policy.metadata.get("privileged")), **cfg.env_kwargs)
+                privileged=bool(policy.metadata.get("privileged")), **kw)
 
 
 def _limit_cpu_threads(cfg: EvalConfig) -> None:
@@ -197,8 +198,10 @@ def _worker_init(cfg: EvalConfig) -> None:
         from .datagen.demos import make_expert
         from .registry import make
 
+        # they read the env's state, never the cameras: no rendering per chunk
         env = make(cfg.task, cfg.embodiment, seed=cfg.seed, render_quality=cfg.render_quality,
-                   execute_steps=cfg.execute_steps, privileged=True, **cfg.env_kwargs)
+                   execute_steps=cfg.execute_steps, privileged=True,
+                   **({"observe_images": False} | dict(cfg.env_kwargs)))
         _WORKER.update(cfg=cfg, policy=make_expert(env), env=env)
         return
     policy = resolve(cfg.policy, task=cfg.task, device=cfg.device, streams=task_streams(cfg.task, cfg.embodiment))

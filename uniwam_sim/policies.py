@@ -1,8 +1,9 @@
 """Policies behind one interface, and ``resolve`` from the strings the CLI accepts.
 
 A policy has ``metadata`` (a dict: ``name``, ``streams``, ``interface`` — "pose", "velocity",
-"waypoint" or "primitive" — ``action_horizon``, and ``privileged`` when it needs the env's
-privileged observation), ``reset()`` called at every episode start, and
+"waypoint" or "primitive" — ``action_horizon``, ``privileged`` when it needs the env's
+privileged observation, and ``uses_images: False`` when it never reads ``obs["images"]``, so the
+evaluator builds its env without camera observations), ``reset()`` called at every episode start, and
 ``infer(obs) -> {"nav": chunk, ...}``. The evaluator never knows which policy it drives.
 """
 
@@ -34,7 +35,7 @@ class ZeroPolicy:
 
     def __init__(self, horizon: int = 32):
         self.metadata = {"name": "zero", "streams": ["nav"], "interface": "pose", "privileged": False,
-                         "action_horizon": horizon}
+                         "action_horizon": horizon, "uses_images": False}
 
     def reset(self) -> None:
         pass
