@@ -85,7 +85,7 @@ Arms are named variants of `uniwam_policy.variants` (`a_unified`, `b_separate`, 
 (`uniwam_policy.experiments`).
 
 **Settings.** `tiny` (default, CI): tiny preset, 30 steps, the data made by `prepare_tiny_data` (a dozen
-MAP-Data episodes at 96x80, one demo of `mm-storage-box`), two arms and the expert, one episode each — a smoke
+MAP-Data episodes at 96x80, one demo of `mm-storage-box`), two arms, stand still and the expert, one episode each — a smoke
 test whose numbers mean nothing. `full`: small preset on a GPU, `STEPS` steps, 40 episodes per task and arm on
 the four `mm-*` tasks (160 per arm), all five arms plus the stand-still and expert rows.
 """,
@@ -95,10 +95,9 @@ if SETTING == "tiny":
     arms = [
         Arm("(a) unified tokens", ["a_unified"]),
         Arm("(d) mixed-stream, indep. (UniWAM-Base)", ["d_mixed_independent"]),
+        Arm.zero(),
         Arm.expert(),
     ]
-    print("tiny: the stand-still row is left out here (on a mobile-manipulation task a stand-still episode "
-          "runs to the task's tick cap, about a minute of CPU per episode); the full setting has it.")
 else:
     scale = {full} | dict(episodes=EPISODES, tasks=ex.MM_TASKS)
     arms = [
