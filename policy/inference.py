@@ -11,7 +11,10 @@ encoder, the prefill and the cached action step, compiled separately as in the r
 compiled as one graph so elementwise work fuses across layer boundaries, inside the CUDA
 graph); ``autotune+cudagraph`` (the same with inductor's GEMM autotuning of the action step,
 whose Triton matmuls can take the bias/activation/residual epilogues and avoid split-K
-reduction kernels).
+reduction kernels); ``flex+cudagraph`` (``compilefull+cudagraph`` with every attention through
+FlexAttention, which inductor turns into generated Triton kernels, in place of cuDNN SDPA: the
+step's attentions are tiny, 32 queries over at most 160 keys, where a fixed-cost library
+kernel dominates).
 
 Static KV (``static_kv=True``, implied by the last two modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
@@ -28,8 +31,8 @@ from .model import UniWAM
 __all__ = ["ActionSampler", "MODES", "capture_graph", "compile_layers"]
 
 MODES = ("eager", "compile", "cudagraph", "compile+cudagraph", "compilefull+cudagraph",
-         "autotune+cudagraph")
-_STATIC_KV_MODES = ("compilefull+cudagraph", "autotune+cudagraph")
+         "autotune+cudagraph", "flex+cudagraph")
+_STATIC_KV_MODES = ("compilefull+cudagraph", "autotune+cudagraph", "flex+cudagraph")
 
 
 def compile_layers(model: UniWAM, tokenizer=None) -> None:
@@ -73,6 +76,7 @@ class ActionSampler:
             raise ValueError("static_kv=True needs use_cache=True")
         self.model, self.tokenizer, self.steps, self.mode = model, tokenizer, steps, mode
         self.use_cache, self.static_kv = use_cache, bool(static_kv)
+        self.attn_impl = "flex" if mode == "flex+cudagraph" else "sdpa"
         self.k = model.cfg.train.sigma_k
         self.sigmas = [float(s) for s in inference_sigmas(steps, self.k)]
         self._encode = tokenizer.encode_current
@@ -102,6 +106,11 @@ class ActionSampler:
     @torch.no_grad()
     def _run(self, counts, frame, text_ids, text_mask, state, state_valid, noise, prefix, P):
         """frame (B, 3, H, W) in [-1, 1]; noise/prefix {stream: (B_s, Hz, dim)} normalised."""
+        with self.model.attention_impl(self.attn_impl):
+            return self._sample(counts, frame, text_ids, text_mask, state, state_valid, noise,
+                                prefix, P)
+
+    def _sample(self, counts, frame, text_ids, text_mask, state, state_valid, noise, prefix, P):
         model = self.model
         if self.mode == "compile":
             torch.compiler.cudagraph_mark_step_begin()

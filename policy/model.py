@@ -39,6 +39,7 @@ it and take it back out with :meth:`ActionLayout.to_row` / :meth:`ActionLayout.f
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -58,7 +59,7 @@ from .config import (
 from .text import TextEncoder
 
 __all__ = ["UniWAM", "build_mask", "TokenType", "STREAM_DIMS", "KVCache", "pack_order",
-           "ActionLayout", "action_layout"]
+           "ActionLayout", "action_layout", "ATTENTION_IMPLS", "attention"]
 
 # Widths of the default configuration (``action_layout(cfg)`` gives those of any config).
 STREAM_DIMS = {"nav": NAV_ACT_DIM + NAV_AUX_DIM, "manip": MANIP_ACT_DIM + MANIP_AUX_DIM}
@@ -165,6 +166,53 @@ def build_mask(
     return m
 
 
+ATTENTION_IMPLS = ("sdpa", "flex")
+
+
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None,
+              impl: str = "sdpa") -> torch.Tensor:
+    """Masked attention: q (B, h, Nq, hd), k / v (B, h, Nk, hd), ``mask`` a bool tensor
+    broadcastable to (B, h, Nq, Nk), True = may attend -> (B, h, Nq, hd).
+
+    ``impl="sdpa"``: ``F.scaled_dot_product_attention`` (cuDNN / mem-efficient kernels on GPU).
+    ``impl="flex"``: ``torch.nn.attention.flex_attention`` with the mask applied as a score_mod;
+    under ``torch.compile`` it becomes one generated Triton kernel. For inference graphs only:
+    uncompiled it runs an unfused reference implementation.
+    """
+    if impl == "sdpa":
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    if impl != "flex":
+        raise ValueError(f"attention impl must be one of {ATTENTION_IMPLS}; got {impl!r}")
+    from torch.nn.attention.flex_attention import flex_attention
+
+    if q.device.type == "cpu":  # inductor's CPU flex template cannot take strided views
+        q, k, v = q.contiguous(), k.contiguous(), v.contiguous()
+    if mask is None:
+        return flex_attention(q, k, v)
+    B, h, Nq, _ = q.shape
+    # index the two layouts the model uses directly (inductor's templates want the captured
+    # buffer as it is, not a broadcast view): (Nq, Nk) layout masks, (B, 1, 1, Nk) key padding
+    if mask.dim() == 2:
+        def keep(b, hh, qi, ki):
+            return mask[qi, ki]
+    elif mask.dim() == 4 and mask.shape[1] == 1 and mask.shape[2] == 1:
+        pad = mask[:, 0, 0]  # (B or 1, Nk)
+        row = (lambda b: b) if pad.shape[0] == B else (lambda b: 0)
+
+        def keep(b, hh, qi, ki):
+            return pad[row(b), ki]
+    else:
+        m4 = mask.expand(B, h, Nq, k.shape[2]).contiguous()
+
+        def keep(b, hh, qi, ki):
+            return m4[b, hh, qi, ki]
+
+    def score_mod(score, b, hh, qi, ki):
+        return torch.where(keep(b, hh, qi, ki), score, -float("inf"))
+
+    return flex_attention(q, k, v, score_mod=score_mod)
+
+
 def _sinusoid(sigma: torch.Tensor, dim: int) -> torch.Tensor:
     """sigma (...) in [0, 1] -> (..., dim) sinusoidal embedding of 1000 * sigma."""
     half = dim // 2
@@ -268,6 +316,7 @@ class MoTLayer(nn.Module):
             self.action = nn.ModuleDict({s: action_expert() for s in STREAMS})
         else:
             self.action = action_expert()
+        self.attn_impl = "sdpa"  # see :func:`attention`; set through UniWAM.attention_impl
 
     def action_groups(self, rows: dict | None) -> list:
         """[(expert, row range or None = all rows)] for the action tokens of a packed batch."""
@@ -305,14 +354,13 @@ class MoTLayer(nn.Module):
         h = ex.norm1(x) * (1 + sc1) + sh1
         return h, (g1, sh2, sc2, g2)
 
-    @staticmethod
-    def _post(ex: _Expert, x, attn_o, mods, ck, cv, ctx_mask):
+    def _post(self, ex: _Expert, x, attn_o, mods, ck, cv, ctx_mask):
         g1, sh2, sc2, g2 = mods
         B, h, N, hd = attn_o.shape
         x = x + g1 * ex.o(attn_o.transpose(1, 2).reshape(B, N, h * hd))
         if ex.cross:
             q = ex.heads_split(ex.cq(ex.norm_x(x)))  # (B, h, N, hd)
-            c = F.scaled_dot_product_attention(q, ck, cv, attn_mask=ctx_mask)  # (B, h, N, hd)
+            c = attention(q, ck, cv, ctx_mask, self.attn_impl)  # (B, h, N, hd)
             x = x + ex.co(c.transpose(1, 2).reshape(B, N, h * hd))
         x = x + g2 * ex.ffn(ex.norm2(x) * (1 + sc2) + sh2)
         return x
@@ -357,7 +405,7 @@ class MoTLayer(nn.Module):
             past[0][:, :, kv_at:].copy_(k)
             past[1][:, :, kv_at:].copy_(v)
             k, v = past
-        o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, h, Nq, hd)
+        o = attention(q, k, v, mask, self.attn_impl)  # (B, h, Nq, hd)
         out = {"v": None, "a": None}
         off = 0
         for name, x, n, groups, gm in parts:
@@ -697,6 +745,22 @@ class UniWAM(nn.Module):
                                 past=(cache.k[i], cache.v[i]), ctx_a_kv=ckv, rows=rows,
                                 kv_at=cache.n_ctx)
         return self._decode_actions(xa, emb_a, counts)
+
+    @contextlib.contextmanager
+    def attention_impl(self, impl: str):
+        """Run every layer's attention through :func:`attention` ``impl`` inside the block
+        (torch.compile guards on it, so graphs traced under one impl are not reused for the
+        other)."""
+        if impl not in ATTENTION_IMPLS:
+            raise ValueError(f"attention impl must be one of {ATTENTION_IMPLS}; got {impl!r}")
+        before = [layer.attn_impl for layer in self.layers]
+        for layer in self.layers:
+            layer.attn_impl = impl
+        try:
+            yield self
+        finally:
+            for layer, b in zip(self.layers, before, strict=True):
+                layer.attn_impl = b
 
     def param_counts(self) -> dict[str, int]:
         """Parameter counts: total, video expert layers, action expert layers (all action DiTs),

@@ -189,3 +189,64 @@ def test_static_kv_sampler_equals_default_sampler(model):
             torch.testing.assert_close(b[s], a[s], atol=1e-6, rtol=0)
     with pytest.raises(ValueError, match="static_kv"):
         ActionSampler(model, tok, 10, use_cache=False, static_kv=True)
+
+
+@pytest.mark.filterwarnings("ignore:flex_attention called without torch.compile")
+@torch.no_grad()
+def test_flex_attention_equals_sdpa(model):
+    """The FlexAttention path (``flex+cudagraph``) computes the same masked attention as SDPA:
+    the step's (Nq, Nk) mask, the cross-attention's (B, 1, 1, Lc) padding mask, compiled too,
+    and a whole cached action step of the model."""
+    from uniwam_policy.model import attention
+
+    g = torch.Generator().manual_seed(5)
+    q, k, v = (torch.randn(3, 2, n, 16, generator=g) for n in (8, 20, 20))
+    causal = torch.cat([torch.ones(8, 12, dtype=torch.bool), torch.ones(8, 8).tril().bool()], 1)
+    pad = torch.rand(3, 1, 1, 20, generator=g) > 0.4
+    pad[..., 0] = True  # every row keeps a key
+    flex_c = torch.compile(attention, dynamic=False)
+    for mask in (causal, pad, None):
+        ref = attention(q, k, v, mask)
+        torch.testing.assert_close(attention(q, k, v, mask, "flex"), ref, atol=1e-5, rtol=0)
+        torch.testing.assert_close(flex_c(q, k, v, mask, "flex"), ref, atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="attention impl must be one of"):
+        attention(q, k, v, None, "fa3")
+    cfg = model.cfg
+    inp = model_inputs(cfg, {"manip": 1, "nav": 2}, seed=6)
+    args = {k: inp[k] for k in ("counts", "lat_cur", "text_ids", "text_mask", "state", "state_valid")}
+    x = {s: torch.randn(n, cfg.model.horizon, STREAM_DIMS[s], generator=g) for s, n in inp["counts"].items()}
+    a_sig = torch.full((3, cfg.model.horizon), 0.7)
+    ref = model.action_step(model.prefill(**args, reserve=cfg.model.horizon), x, a_sig)
+    with model.attention_impl("flex"):
+        assert all(layer.attn_impl == "flex" for layer in model.layers)
+        out = model.action_step(model.prefill(**args, reserve=cfg.model.horizon), x, a_sig)
+    assert all(layer.attn_impl == "sdpa" for layer in model.layers)  # restored
+    for s in ref:
+        torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
+
+
+@torch.no_grad()
+def test_compiled_static_kv_sampler_with_flex_attention_equals_eager(model):
+    """What ``flex+cudagraph`` runs, less the CUDA graph: the whole prefill and the whole action
+    step each compiled by inductor, attention through FlexAttention, static KV; against the eager
+    SDPA sampler (about 50 s of compilation on a 2-core CPU)."""
+    from uniwam_policy.inference import ActionSampler
+
+    cfg = model.cfg
+    tok = build_tokenizer(cfg.tokenizer).eval()
+    g = torch.Generator().manual_seed(8)
+    counts = {"manip": 1, "nav": 1}
+    frame = torch.rand(2, 3, *cfg.tokenizer.canvas_hw, generator=g) * 2 - 1
+    ids, tmask = model.text.tokenize(["open the box", "go to the sink"])
+    state, sv = torch.randn(2, cfg.model.state_dim, generator=g), torch.tensor([True, False])
+    noise = {s: torch.randn(n, cfg.model.horizon, STREAM_DIMS[s], generator=g) for s, n in counts.items()}
+    prefix = {s: torch.randn_like(v) for s, v in noise.items()}
+    ref = ActionSampler(model, tok, 10)(counts, frame, ids, tmask, state, sv, noise, prefix, 2)
+    fast = ActionSampler(model, tok, 10, static_kv=True)
+    fast.attn_impl = "flex"
+    fast._prefill = torch.compile(model.prefill, dynamic=False)
+    fast._step = torch.compile(model.action_step, dynamic=False)
+    out = fast(counts, frame, ids, tmask, state, sv, noise, prefix, 2)
+    for s in ref:
+        torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
+    assert all(layer.attn_impl == "sdpa" for layer in model.layers)
