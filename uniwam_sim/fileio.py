@@ -1,4 +1,5 @@
-"""Small file helpers shared by the writers: atomic text writes and content hashes."""
+"""Small helpers shared by the writers: atomic text writes, content hashes, and the process
+pool the exporters spread episodes over."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["sha256_file", "write_text_atomic"]
+__all__ = ["process_map", "sha256_file", "write_text_atomic"]
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
@@ -28,3 +29,18 @@ def sha256_file(path: str | os.PathLike) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def process_map(fn, jobs: list, workers: int, chunksize: int = 1) -> list:
+    """``[fn(j) for j in jobs]``, in ``workers`` spawned processes when ``workers`` > 1 and there
+    are two jobs or more (``fn`` must be importable: a module-level function). Results keep the
+    order of ``jobs``; the first failing job's exception is raised."""
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1; got {workers!r}")
+    if workers == 1 or len(jobs) < 2:
+        return [fn(j) for j in jobs]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+        return list(pool.map(fn, jobs, chunksize=chunksize))

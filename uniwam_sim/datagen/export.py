@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UniwamError
+from ..fileio import process_map
 from .windows import WindowRule, split_windows
 
 __all__ = ["ExportError", "Recording", "episode_arrays", "export_lerobot", "export_npz"]
@@ -186,8 +187,10 @@ def _save(path: Path, ep: dict) -> None:
     os.replace(tmp, path)
 
 
-def _export_row(data_dir: Path, out_dir: Path, row: dict, canvas_hw) -> list[Path]:
-    """One manifest episode -> its ``.manip.npz`` (+ ``.nav.npz``) and ``.windows.json``."""
+def _export_row(job: tuple[Path, Path, dict, tuple[int, int] | None]) -> list[Path]:
+    """(data_dir, out_dir, manifest row, canvas_hw) -> the episode's ``.manip.npz`` (+ ``.nav.npz``);
+    writes its ``.windows.json`` too."""
+    data_dir, out_dir, row, canvas_hw = job
     a = episode_arrays(data_dir / row["path"], canvas_hw, sha256=row.get("sha256"))
     ep = {k: a[k] for k in ("frames", "eef", "arm_mask", "tracks", "track_vis", "state", "instruction", "active",
                             "T_base_cam")}
@@ -210,19 +213,12 @@ def export_npz(data_dir, out_dir, canvas_hw: tuple[int, int] | None = None, work
     """Write the npz episodes of every manifest row (see the module docstring); returns their
     paths, in manifest order. ``workers`` > 1 exports episodes in that many processes (canvas
     composition and compression are CPU-bound, several seconds per mobile episode)."""
-    if not isinstance(workers, int) or workers < 1:
+    if not isinstance(workers, int) or workers < 1:  # before anything is made
         raise ExportError(f"workers must be an int >= 1; got {workers!r}")
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = _rows(data_dir)
-    if workers == 1 or len(rows) < 2:
-        return [p for row in rows for p in _export_row(data_dir, out_dir, row, canvas_hw)]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(min(workers, len(rows)), mp_context=mp.get_context("spawn")) as pool:
-        futs = [pool.submit(_export_row, data_dir, out_dir, row, canvas_hw) for row in rows]
-        return [p for f in futs for p in f.result()]
+    jobs = [(data_dir, out_dir, row, canvas_hw) for row in _rows(data_dir)]
+    return [p for paths in process_map(_export_row, jobs, workers) for p in paths]
 
 
 def _video_key(rec: Recording, role: str) -> str:

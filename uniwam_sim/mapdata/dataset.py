@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import se2
+from ..fileio import process_map
 from ..recording import read_episode
 
 __all__ = ["MapDataWindows", "export_npz", "load_episode"]
@@ -150,7 +151,7 @@ def export_npz(data_dir, out_dir, ids=None, *, canvas_hw: tuple[int, int] | None
     """
     if not isinstance(rest_frames, int) or rest_frames < 0:
         raise ValueError(f"rest_frames must be an int >= 0; got {rest_frames!r}")
-    if not isinstance(workers, int) or workers < 1:
+    if not isinstance(workers, int) or workers < 1:  # before anything is made
         raise ValueError(f"workers must be an int >= 1; got {workers!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -159,10 +160,4 @@ def export_npz(data_dir, out_dir, ids=None, *, canvas_hw: tuple[int, int] | None
         want = set(ids)
         rows = [r for r in rows if r["id"] in want]
     jobs = [(Path(data_dir) / r["path"], out, r["id"], canvas_hw, rest_frames) for r in sorted(rows, key=lambda r: r["id"])]
-    if workers == 1 or len(jobs) < 2:
-        return [_export_one(j) for j in jobs]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
-        return list(pool.map(_export_one, jobs, chunksize=4))
+    return process_map(_export_one, jobs, workers, chunksize=4)
