@@ -104,6 +104,39 @@ def test_parallel_equals_serial(tmp_path):
     assert strip(serial) == strip(parallel)
 
 
+def test_interrupted_evaluation_resumes_from_saved_episodes(tmp_path, monkeypatch):
+    import uniwam_sim.evaluate as ev
+
+    kw = dict(policy="zero", episodes=3, seed=7, video_episodes=())
+    whole = evaluate(EvalConfig(**kw), tmp_path / "whole", progress=False)
+    assert not (tmp_path / "whole" / "partial").exists()  # the records live in results.json
+    ran, real_run = [], ev._worker_run
+
+    def run_then_die(job):
+        if job[0] == 2:
+            raise KeyboardInterrupt  # a killed job, after two finished episodes
+        ran.append(job[0])
+        return real_run(job)
+
+    monkeypatch.setattr(ev, "_worker_run", run_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(EvalConfig(**kw), tmp_path / "cut", progress=False)
+    assert ran == [0, 1] and len(list((tmp_path / "cut" / "partial").glob("*/*.json"))) == 2
+    assert not (tmp_path / "cut" / "results.json").exists()
+    ran.clear()
+    monkeypatch.setattr(ev, "_worker_run", lambda job: ran.append(job[0]) or real_run(job))
+    # another seed decides other episodes: nothing saved is reused (and the saved files stay)
+    other = evaluate(EvalConfig(**(kw | {"episodes": 1, "seed": 8})), tmp_path / "cut", progress=False)
+    assert ran == [0] and "resumed_episodes" not in other
+    ran.clear()
+    resumed = evaluate(EvalConfig(**kw), tmp_path / "cut", progress=False)
+    assert ran == [2] and resumed["resumed_episodes"] == 2
+    strip = lambda r: [{k: v for k, v in e.items() if k not in ("wall_s", "infer_s")} for e in r["episodes"]]  # noqa: E731
+    assert strip(resumed) == strip(whole) and resumed["summary"] == whole["summary"]
+    assert json.loads((tmp_path / "cut" / "results.json").read_text())["episodes"] == resumed["episodes"]
+    assert not (tmp_path / "cut" / "partial").exists()
+
+
 def test_replayed_initial_configs_give_the_same_episodes(tmp_path):
     first = evaluate(EvalConfig(policy="zero", episodes=2, seed=5, video_episodes=()), tmp_path / "a", progress=False)
     inits = [e["initial_config"] for e in first["episodes"]]

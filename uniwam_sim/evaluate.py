@@ -320,30 +320,43 @@ def evaluate(cfg: EvalConfig, out_dir: str | os.PathLike | None = None, *, progr
     if out:
         Path(out).mkdir(parents=True, exist_ok=True)
     jobs = [(i, out, initial_configs[i] if initial_configs else None) for i in range(cfg.episodes)]
-    bar = tqdm(total=cfg.episodes, desc=f"eval {cfg.policy} on {cfg.task}", unit="ep", disable=not progress)
-    records: list[dict] = []
+    done = _Resume(cfg, out) if out else None
+    records = done.load(jobs) if done else []
+    if records:
+        print(f"eval: resuming in {out}: {len(records)} of {cfg.episodes} episodes already done", file=sys.stderr)
+    todo = [j for j in jobs if not done or j[0] not in done.indices]
+    bar = tqdm(total=cfg.episodes, initial=len(records), desc=f"eval {cfg.policy} on {cfg.task}", unit="ep",
+               disable=not progress)
     t0 = time.perf_counter()
-    if cfg.ray is not None:
-        for rec in _ray_map(cfg, jobs):
-            records.append(rec)
-            bar.update()
+
+    def keep(rec: dict) -> None:
+        records.append(rec)
+        if done:
+            done.save(rec, jobs[rec["index"]][2])
+        bar.update()
+
+    if not todo:
+        pass  # every episode was saved by an earlier, interrupted run
+    elif cfg.ray is not None:
+        for rec in _ray_map(cfg, todo):
+            keep(rec)
     elif cfg.workers == 1:
         _worker_init(cfg)
         try:
-            for job in jobs:
-                records.append(_worker_run(job))
-                bar.update()
+            for job in todo:
+                keep(_worker_run(job))
         finally:
             _WORKER["env"].close()
             _WORKER.clear()
     else:
         import multiprocessing as mp
+        from concurrent.futures import as_completed
 
-        with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
-                                 initargs=(cfg,)) as pool:
-            for rec in pool.map(_worker_run, jobs):
-                records.append(rec)
-                bar.update()
+        with ProcessPoolExecutor(min(cfg.workers, len(todo)), mp_context=mp.get_context("spawn"),
+                                 initializer=_worker_init, initargs=(cfg,)) as pool:
+            # as completed, not in order: every finished episode is saved at once
+            for fut in as_completed([pool.submit(_worker_run, job) for job in todo]):
+                keep(fut.result())
     bar.close()
     records.sort(key=lambda r: r["index"])
     results = {
@@ -352,9 +365,78 @@ def evaluate(cfg: EvalConfig, out_dir: str | os.PathLike | None = None, *, progr
         "episodes": records,
         "wall_s": time.perf_counter() - t0,
     }
+    if records and len(todo) < len(jobs):
+        results["resumed_episodes"] = len(jobs) - len(todo)  # wall_s counts this run only
     if out:
         write_results(results, out)
+        done.clear()
     return results
+
+
+class _Resume:
+    """Per-episode records of an evaluation in progress, under ``out_dir/partial/<key>/``.
+
+    Each finished episode is written at once (atomically), so an interrupted evaluation -- a
+    killed job, a time limit -- reruns only the episodes it lacks. A saved record is reused only
+    when everything that decides the episode matches: the task, embodiment, policy (and its
+    files' modification times), seed, render quality, execution steps, device, env kwargs and the
+    episode's recorded start. The episode count and worker count may change between runs.
+    """
+
+    def __init__(self, cfg: EvalConfig, out_dir: str):
+        import hashlib
+
+        decides = {k: v for k, v in _jsonable(cfg.__dict__).items()
+                   if k not in ("episodes", "workers", "video_episodes", "record", "ray")}
+        decides["policy_files"] = _policy_stamp(cfg.policy)
+        self._key = hashlib.sha256(json.dumps(decides, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        self.dir = Path(out_dir) / "partial" / self._key  # one folder per configuration
+        self.indices: set[int] = set()
+
+    def _path(self, index: int) -> Path:
+        return self.dir / f"episode_{index:05d}.json"
+
+    @staticmethod
+    def _init_key(init) -> str:
+        return json.dumps(_jsonable(init), sort_keys=True, default=str)
+
+    def load(self, jobs: list) -> list[dict]:
+        records = []
+        for index, _, init in jobs:
+            try:
+                saved = json.loads(self._path(index).read_text())
+            except (OSError, ValueError):
+                continue  # absent, or cut short before the atomic rename: run it again
+            if saved.get("key") == self._key and saved.get("init") == self._init_key(init):
+                records.append(saved["record"])
+                self.indices.add(index)
+        return records
+
+    def save(self, rec: dict, init) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(self._path(rec["index"]),
+                          json.dumps({"key": self._key, "init": self._init_key(init), "record": rec}))
+
+    def clear(self) -> None:
+        """Drop this run's partial records once ``results.json`` holds them (another
+        configuration's saved episodes stay)."""
+        import shutil
+
+        shutil.rmtree(self.dir, ignore_errors=True)
+        try:
+            self.dir.parent.rmdir()  # ``partial/``, when no other configuration left episodes
+        except OSError:
+            pass
+
+
+def _policy_stamp(policy: str) -> dict:
+    """Modification times of a policy path's files (a retrained checkpoint in the same directory
+    must not reuse the old one's episodes); {} for the built-in policy names."""
+    p = Path(policy)
+    if not p.exists():
+        return {}
+    files = [p] if p.is_file() else sorted(f for f in p.iterdir() if f.is_file())
+    return {f.name: f.stat().st_mtime_ns for f in files}
 
 
 def results_table(rows: list[tuple[str, dict]]) -> str:
