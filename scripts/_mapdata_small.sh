@@ -2,7 +2,7 @@
 # MAP-Data (four `uniwam-sim mapdata` runs, multi-room and single-room procedural scenes, seeds
 # 1000-4000, disjoint from the map-nav evaluation split), exported to npz at the small preset's
 # canvas with a rest at the MAP after each episode. Needs WORK, OUT and PY; writes $WORK/md_*,
-# $WORK/npz/md_* and $OUT/data_summary.json. Knobs: SCENES, EPT, WORKERS, GEN_S, STOP_TAIL.
+# $WORK/npz/md_* (and $WORK/npz/.done once complete) and $OUT/data_summary.json. Knobs: SCENES, EPT, WORKERS, GEN_S, STOP_TAIL.
 SCENES=${SCENES:-}          # scenes per generator run (default: 14, 14, 20, 20 as shipped)
 EPT=${EPT:-4}               # episodes per target (3 targets per scene)
 WORKERS=${WORKERS:-4}       # per generator run (four runs side by side)
@@ -37,4 +37,5 @@ json.dump(summary, open(os.path.join(os.environ["OUT"], "data_summary.json"), "w
 print("exported", summary)
 PY
 )" || exit 1
+touch "$WORK/npz/.done"  # a cut-short export is redone, not taken as data
 echo "export: $(( $(date +%s) - t_exp0 )) s"

@@ -19,12 +19,15 @@ from pathlib import Path
 from uniwam_policy import experiments as ex
 from uniwam_policy.experiments import Arm, Study
 
-LABELS = {
-    "a_unified": "(a) unified tokens",
-    "b_separate": "(b) separate experts",
-    "c_concat": "(c) seq. concat.",
-    "d_mixed_joint": "(d) mixed-stream, joint",
-    "d_mixed_independent": "(d) mixed-stream, indep. (UniWAM-Base)",
+# arm name -> (row label, variants of uniwam_policy.variants applied left to right)
+ARMS = {
+    "a_unified": ("(a) unified tokens", ["a_unified"]),
+    "b_separate": ("(b) separate experts", ["b_separate"]),
+    "c_concat": ("(c) seq. concat.", ["c_concat"]),
+    "d_mixed_joint": ("(d) mixed-stream, joint", ["d_mixed_joint"]),
+    "d_mixed_independent": ("(d) mixed-stream, indep. (UniWAM-Base)", ["d_mixed_independent"]),
+    # the report's EEF-frame ablation, on UniWAM-Base: base-frame instead of camera-frame targets
+    "eef_base": ("(d) indep., base-frame EEF targets", ["d_mixed_independent", "eef_base"]),
 }
 
 
@@ -33,10 +36,10 @@ def _arms(names: list[str]) -> list[Arm]:
     for n in names:
         if n == "ref":
             out += [Arm.zero(), Arm.expert()]
-        elif n in LABELS:
-            out.append(Arm(LABELS[n], [n]))
+        elif n in ARMS:
+            out.append(Arm(*ARMS[n]))
         else:
-            raise SystemExit(f"unknown arm {n!r}; valid: {', '.join(LABELS)}, ref")
+            raise SystemExit(f"unknown arm {n!r}; valid: {', '.join(ARMS)}, ref")
     return out
 
 
@@ -59,7 +62,7 @@ def main(argv: list[str]) -> int:
     cmd, env = argv[0], os.environ
     cache, out = Path(env["WORK"]) / "cache", Path(env["OUT"])
     if cmd == "table":
-        names = env.get("ARMS", " ".join(LABELS)).split() + ["ref"]
+        names = env.get("ARMS", " ".join(ARMS)).split() + ["ref"]
         res = ex.run_study(study(names), out / "stream_ablations", cache_dir=cache, on_error="record")
         print(ex.results_table(res))
         return 0

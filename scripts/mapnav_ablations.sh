@@ -5,7 +5,7 @@
 # with the shipped checkpoint's frozen tokenizer (--tokenizer-from), all arms side by side on the
 # one GPU; then each is scored closed loop on `map-nav` from the same seeded starts.
 #
-#   PHASE=train bash scripts/mapnav_ablations.sh   # data (skipped if $WORK/npz exists) + training
+#   PHASE=train bash scripts/mapnav_ablations.sh   # data (skipped once $WORK/npz is complete) + training
 #   PHASE=eval  bash scripts/mapnav_ablations.sh   # EPISODES closed-loop episodes per arm + stand-still
 #
 # Writes $OUT/ablation_train.json and $OUT/ablations_mapnav.json (rows: arm, variant, steps, loss,
@@ -26,7 +26,7 @@ TOK=${TOK:-checkpoints/uniwam-small-mapnav}
 case "${PHASE:-}" in
 train)
   t0=$(date +%s)
-  [ -d "$WORK/npz" ] || { source scripts/_mapdata_small.sh || exit 1; }
+  [ -f "$WORK/npz/.done" ] || { source scripts/_mapdata_small.sh || exit 1; }
   t1=$(date +%s)
   for arm in $ARMS; do
     v=(); data="$WORK/npz"; seed=0

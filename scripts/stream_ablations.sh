@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The report's comparison of unified architectures (a)-(d) on the four mobile-manipulation tasks,
+# The report's comparison of unified architectures (a)-(d) on the four mobile-manipulation tasks
+# (and its camera- vs base-frame EEF-target ablation on UniWAM-Base),
 # at the shipped checkpoint's scale, in one device session (docs/results.md, issue 6). Every arm
 # trains the `small` preset on the same data -- the shipped checkpoint's MAP-Data recipe
 # (scripts/_mapdata_small.sh) plus DEMOS scripted demonstrations per task -- for the same number of
@@ -7,7 +8,7 @@
 # sharing the uniwam_policy.experiments cache); then each is scored closed loop on every task from
 # the same seeded starts, and the table is assembled from the cache (scripts/_stream_study.py).
 #
-#   PHASE=data  bash scripts/stream_ablations.sh   # MAP-Data (skipped if $WORK/npz exists) + demos
+#   PHASE=data  bash scripts/stream_ablations.sh   # MAP-Data (skipped once $WORK/npz is complete) + demos
 #   PHASE=train bash scripts/stream_ablations.sh   # all arms side by side (resumes)
 #   PHASE=eval  bash scripts/stream_ablations.sh   # EPT episodes per task per arm + stand still, expert
 #
@@ -20,7 +21,7 @@ set -uo pipefail
 OUT=${OUT:-/tmp/stream_out}; mkdir -p "$OUT"
 source scripts/device_env.sh || exit 1
 export WORK=${WORK:-/tmp/stream} OUT; mkdir -p "$WORK"
-export ARMS=${ARMS:-"a_unified b_separate c_concat d_mixed_joint d_mixed_independent"}
+export ARMS=${ARMS:-"a_unified b_separate c_concat d_mixed_joint d_mixed_independent eef_base"}
 export TASKS=${TASKS:-"mm-storage-box mm-sort-cubes mm-clear-cups mm-pour"}
 export STEPS=${STEPS:-1500} TRAIN_MIN=${TRAIN_MIN:-6.0} DEVICE=${DEVICE:-cuda}
 export EPT=${EPT:-25} EVAL_WORKERS=${EVAL_WORKERS:-3} TOK=${TOK:-checkpoints/uniwam-small-mapnav}
@@ -39,7 +40,7 @@ data)
            --canvas-height 160 --canvas-width 192 --workers 4 \
       && touch "$WORK/demos_npz/$T/.done" ) > "$WORK/demos_$T.log" 2>&1 &
   done
-  if [ "${SKIP_MAPDATA:-0}" != 1 ] && [ ! -d "$WORK/npz" ]; then  # _mapdata_small.sh reads EPT as MAP-Data episodes per target
+  if [ "${SKIP_MAPDATA:-0}" != 1 ] && [ ! -f "$WORK/npz/.done" ]; then  # _mapdata_small.sh reads EPT as MAP-Data episodes per target
     ept_eval=$EPT; EPT=${EPT_MD:-4}
     source scripts/_mapdata_small.sh || exit 1
     EPT=$ept_eval
