@@ -4,6 +4,8 @@ Study, built the same way in every process so that all of them share one cache.
     python scripts/_stream_study.py train ARM      # train one arm (side by side with the others)
     python scripts/_stream_study.py eval ARM|ref   # score one arm (or the stand-still + expert rows)
     python scripts/_stream_study.py table          # assemble every row from the cache
+    python scripts/_stream_study.py pack DEST      # each trained arm of ARMS as DEST/<arm>.tar.xz
+                                                   # (bf16 weights, no optimizer: to score elsewhere)
 
 Environment: WORK (data under $WORK/npz and $WORK/demos_npz/<task>, cache under $WORK/cache),
 OUT (results), ARMS, STEPS, TRAIN_MIN, EPT (episodes per task), EVAL_WORKERS (per process),
@@ -57,10 +59,12 @@ def study(names: list[str]) -> Study:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in ("train", "eval", "table"):
+    if not argv or argv[0] not in ("train", "eval", "table", "pack"):
         raise SystemExit(__doc__)
     cmd, env = argv[0], os.environ
     cache, out = Path(env["WORK"]) / "cache", Path(env["OUT"])
+    if cmd == "pack":
+        return _pack(env.get("ARMS", " ".join(ARMS)).split(), out, Path(argv[1]))
     if cmd == "table":
         names = env.get("ARMS", " ".join(ARMS)).split() + ["ref"]
         res = ex.run_study(study(names), out / "stream_ablations", cache_dir=cache, on_error="record")
@@ -69,6 +73,26 @@ def main(argv: list[str]) -> int:
     name = argv[1]
     ex.run_study(study([name]), out / "parts" / f"{cmd}_{name}", cache_dir=cache, on_error="record",
                  train_only=cmd == "train")
+    return 0
+
+
+def _pack(names: list[str], out: Path, dest: Path) -> int:
+    import json
+    import tarfile
+    import tempfile
+
+    from uniwam_policy.checkpoint import export_checkpoint
+
+    dest.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        rows = json.loads((out / "parts" / f"train_{n}" / "results.json").read_text())["rows"]
+        run_dir = rows[0]["run_dir"]
+        with tempfile.TemporaryDirectory() as tmp:
+            info = export_checkpoint(run_dir, os.path.join(tmp, n))
+            with tarfile.open(dest / f"{n}.tar.xz.tmp", "w:xz") as tar:
+                tar.add(os.path.join(tmp, n), arcname=Path(run_dir).name)
+        os.replace(dest / f"{n}.tar.xz.tmp", dest / f"{n}.tar.xz")
+        print(n, Path(run_dir).name, info, (dest / f"{n}.tar.xz").stat().st_size, "bytes packed")
     return 0
 
 
