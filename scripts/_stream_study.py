@@ -51,7 +51,7 @@ def study(names: list[str]) -> Study:
     tasks = tuple(env.get("TASKS", " ".join(ex.MM_TASKS)).split())
     demos = tuple(str(work / "demos_npz" / t) for t in tasks if (work / "demos_npz" / t).is_dir())
     return Study(
-        "stream_ablations", arms=_arms(names), preset="small", data=demos, mapdata=(str(work / "npz"),),
+        "stream_ablations", arms=_arms(names), preset="small", data=demos, mapdata=tuple(str(p) for p in [work / "npz"] if p.is_dir()),
         steps=int(env.get("STEPS", "1500")), tasks=tasks, episodes=int(env.get("EPT", "25")), seed=0,
         device=env.get("DEVICE", "cuda"), max_minutes=float(env.get("TRAIN_MIN", "6")),
         train_args=("--tokenizer-from", env.get("TOK", "checkpoints/uniwam-small-mapnav")),

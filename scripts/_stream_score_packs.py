@@ -1,0 +1,146 @@
+"""Score the stream study's packed arms (``scripts/_stream_study.py pack``) off the GPU machine,
+and assemble the study's table from per-(arm, task) evaluation directories.
+
+    python scripts/_stream_score_packs.py eval PACKS ROOT [TASKS]   # resumable; ROOT/<arm>/<task>/
+    python scripts/_stream_score_packs.py table ROOT OUT            # OUT/results.{json,md}
+
+``eval`` unpacks each ``PACKS/<arm>.tar.xz`` (bf16 weights) under ``ROOT/ckpt/<arm>``, then
+scores the stand-still and scripted-expert rows and every arm on each task (comma list; default
+the four ``mm-*`` tasks), EPT episodes per task (default 25), seed 0, EVAL_WORKERS processes
+(default 2), on DEVICE (default cpu). A cell already holding ``results.json`` -- scored here or
+copied from the GPU machine's cache -- is kept, and an interrupted cell resumes per episode.
+
+``table`` pools each row's episodes over the tasks it has, gives E_pos / E_head with 95 %
+bootstrap intervals and the paired difference to UniWAM-Base (same starts: episode index and
+seed), the success rate with its Wilson interval, and one line per (row, task) naming the
+device that scored it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tarfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _stream_study import ARMS  # noqa: E402  (arm name -> label, variants)
+
+BASE = "d_mixed_independent"
+REFS = {"zero": "stand still (zero)", "expert": "scripted expert"}
+MM_TASKS = ("mm-storage-box", "mm-sort-cubes", "mm-clear-cups", "mm-pour")
+
+
+def _unpack(packs: Path, root: Path) -> list[str]:
+    names = []
+    for tar_path in sorted(packs.glob("*.tar.xz")):
+        name = tar_path.name[: -len(".tar.xz")]
+        if name not in ARMS:
+            raise SystemExit(f"unknown arm pack {tar_path.name!r}; valid: {', '.join(ARMS)}")
+        dst = root / "ckpt" / name
+        if not (dst / "train_state.json").is_file():
+            dst.mkdir(parents=True, exist_ok=True)
+            with tarfile.open(tar_path) as tar:
+                for m in tar.getmembers():
+                    if m.isfile():  # flatten the run-dir folder of the pack
+                        m.name = Path(m.name).name
+                        tar.extract(m, dst, filter="data")
+        names.append(name)
+    return names
+
+
+def score(packs: Path, root: Path, tasks: list[str]) -> None:
+    from uniwam_policy.experiments import task_info
+    from uniwam_sim.evaluate import EvalConfig, evaluate
+
+    arms = [a for a in ARMS if a in _unpack(packs, root)]
+    n, workers = int(os.environ.get("EPT", "25")), int(os.environ.get("EVAL_WORKERS", "2"))
+    device = os.environ.get("DEVICE", "cpu")
+    # references first (cheap), then task by task so every arm has the same tasks at any time
+    jobs = [(r, t) for r in REFS for t in tasks] + [(a, t) for t in tasks for a in arms]
+    for name, task in jobs:
+        out = root / name / task
+        if (out / "results.json").is_file():
+            continue
+        policy = name if name in REFS else str(root / "ckpt" / name)
+        t0 = time.time()
+        res = evaluate(EvalConfig(task=task, embodiment=task_info(task)["embodiment"], policy=policy,
+                                  episodes=n, seed=0, workers=workers, device=device, video_episodes=()),
+                       out, progress=False)
+        s = res["summary"]
+        print(f"{name} {task}: {time.time() - t0:.0f} s, E_pos {s['E_pos_cm']['overall']:.1f} cm, "
+              f"SR {s['success']['rate'] if s['success'] else None}", flush=True)
+
+
+def _ci(b: dict, key: str = "ci") -> str:
+    lo, hi = b[key]
+    return f"[{lo:.1f}, {hi:.1f}]"
+
+
+def table(root: Path, out: Path) -> dict:
+    from uniwam_sim import metrics
+
+    names = [n for n in (*ARMS, *REFS) if (root / n).is_dir()]
+    cells, rows = [], []
+    for name in names:
+        eps = []
+        for task in MM_TASKS:
+            p = root / name / task / "results.json"
+            if not p.is_file():
+                continue
+            res = json.loads(p.read_text())
+            # keep the pairing key (index, seed) unique across tasks: same order for every row
+            eps += [e | {"task": task} for e in res["episodes"]]
+            cells.append({"row": name, "task": task, "device": res["config"]["device"],
+                          "policy": res["config"]["policy"], "episodes": len(res["episodes"]),
+                          "summary": res["summary"], "wall_s": res.get("wall_s")})
+        rows.append({"row": name, "label": ARMS[name][0] if name in ARMS else REFS[name],
+                     "variants": ARMS[name][1] if name in ARMS else [], "episodes": eps})
+    base = next((r for r in rows if r["row"] == BASE), None)
+    for r in rows:
+        r["tasks"] = sorted({e["task"] for e in r["episodes"]}, key=MM_TASKS.index)
+    for r in rows:
+        r["summary"] = metrics.summarize(r["episodes"])
+        paired = base is not None and r is not base and r["tasks"] == base["tasks"]
+        for m in ("E_pos", "E_head"):
+            r[m] = metrics.overall_bootstrap(r["episodes"], base["episodes"] if paired else None, metric=m)
+    md = ["| Row | variants | tasks (episodes) | Overall E_pos (cm) [95% CI] | vs Base | Overall E_head (deg) "
+          "[95% CI] | vs Base | SR (95% Wilson) |", "|" + "---|" * 8]
+    for r in rows:
+        sr = r["summary"]["success"]
+        sr_cell = "–" if not sr else f"{100 * sr['rate']:.1f}% [{100 * sr['ci95'][0]:.1f}, {100 * sr['ci95'][1]:.1f}]"
+        diff = {m: (f"{r[m]['diff']:+.1f} {_ci(r[m], 'diff_ci')}" if "diff" in r[m] else "–") for m in ("E_pos", "E_head")}
+        md.append(f"| {r['label']} | {', '.join(r['variants']) or 'reference'} | {len(r['tasks'])} "
+                  f"({len(r['episodes'])}) | {r['E_pos']['overall']:.1f} {_ci(r['E_pos'])} | {diff['E_pos']} | "
+                  f"{r['E_head']['overall']:.1f} {_ci(r['E_head'])} | {diff['E_head']} | {sr_cell} |")
+    md += ["", "| Row | task | device | episodes | E_pos Overall (cm) | E_head Overall (deg) | SR |", "|" + "---|" * 7]
+    for c in cells:
+        s = c["summary"]
+        sr = "–" if not s["success"] else f"{100 * s['success']['rate']:.0f}%"
+        md.append(f"| {c['row']} | {c['task']} | {c['device']} | {c['episodes']} | {s['E_pos_cm']['overall']:.1f} | "
+                  f"{s['E_head_deg']['overall']:.1f} | {sr} |")
+    out.mkdir(parents=True, exist_ok=True)
+    result = {"base": BASE, "rows": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
+              "cells": cells, "created": time.strftime("%Y-%m-%d %H:%M:%S")}
+    for name, text in (("results.json", json.dumps(result, indent=1)), ("results.md", "\n".join(md) + "\n")):
+        (out / f"{name}.tmp").write_text(text)
+        os.replace(out / f"{name}.tmp", out / name)
+    print("\n".join(md))
+    return result
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) >= 3 and argv[0] == "eval":
+        tasks = argv[3].split(",") if len(argv) > 3 else list(MM_TASKS)
+        score(Path(argv[1]), Path(argv[2]), tasks)
+        return 0
+    if len(argv) == 3 and argv[0] == "table":
+        table(Path(argv[1]), Path(argv[2]))
+        return 0
+    raise SystemExit(__doc__)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
