@@ -87,7 +87,7 @@ Arms are named variants of `uniwam_policy.variants` (`a_unified`, `b_separate`, 
 **Settings.** `tiny` (default, CI): tiny preset, 30 steps, the data made by `prepare_tiny_data` (a dozen
 MAP-Data episodes at 96x80, one demo of `mm-storage-box`), two arms, stand still and the expert, one episode each — a smoke
 test whose numbers mean nothing. `full`: small preset on a GPU, `STEPS` steps, 40 episodes per task and arm on
-the four `mm-*` tasks (160 per arm), all five arms plus the stand-still and expert rows.
+the four `mm-*` tasks (160 per arm), all five arms, UniWAM-Base with robot-base-frame EEF targets (the report's EEF-frame ablation), and the stand-still and expert rows.
 """,
         "study": '''\
 if SETTING == "tiny":
@@ -106,6 +106,8 @@ else:
         Arm("(c) seq. concat.", ["c_concat"]),
         Arm("(d) mixed-stream, joint", ["d_mixed_joint"]),
         Arm("(d) mixed-stream, indep. (UniWAM-Base)", ["d_mixed_independent"]),
+        # the report's EEF-frame ablation on UniWAM-Base: robot-base-frame instead of camera-frame targets
+        Arm("(d) indep., base-frame EEF targets", ["d_mixed_independent", "eef_base"]),
         Arm.zero(),
         Arm.expert(),
     ]
