@@ -365,7 +365,7 @@ def evaluate(cfg: EvalConfig, out_dir: str | os.PathLike | None = None, *, progr
         "episodes": records,
         "wall_s": time.perf_counter() - t0,
     }
-    if records and len(todo) < len(jobs):
+    if len(todo) < len(jobs):
         results["resumed_episodes"] = len(jobs) - len(todo)  # wall_s counts this run only
     if out:
         write_results(results, out)
