@@ -81,6 +81,7 @@ def _ci(b: dict, key: str = "ci") -> str:
 
 def table(root: Path, out: Path) -> dict:
     from uniwam_sim import metrics
+    from uniwam_sim.fileio import write_text_atomic
 
     names = [n for n in (*ARMS, *REFS) if (root / n).is_dir()]
     cells, rows = [], []
@@ -124,9 +125,8 @@ def table(root: Path, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     result = {"base": BASE, "rows": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
               "cells": cells, "created": time.strftime("%Y-%m-%d %H:%M:%S")}
-    for name, text in (("results.json", json.dumps(result, indent=1)), ("results.md", "\n".join(md) + "\n")):
-        (out / f"{name}.tmp").write_text(text)
-        os.replace(out / f"{name}.tmp", out / name)
+    write_text_atomic(out / "results.json", json.dumps(result, indent=1))
+    write_text_atomic(out / "results.md", "\n".join(md) + "\n")
     print("\n".join(md))
     return result
 
