@@ -27,10 +27,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _stream_study import ARMS  # noqa: E402  (arm name -> label, variants)
+from uniwam_policy.experiments import MM_TASKS, task_info  # noqa: E402
 
 BASE = "d_mixed_independent"
 REFS = {"zero": "stand still (zero)", "expert": "scripted expert"}
-MM_TASKS = ("mm-storage-box", "mm-sort-cubes", "mm-clear-cups", "mm-pour")
 
 
 def _unpack(packs: Path, root: Path) -> list[str]:
@@ -52,7 +52,6 @@ def _unpack(packs: Path, root: Path) -> list[str]:
 
 
 def score(packs: Path, root: Path, tasks: list[str]) -> None:
-    from uniwam_policy.experiments import task_info
     from uniwam_sim.evaluate import EvalConfig, evaluate
 
     arms = [a for a in ARMS if a in _unpack(packs, root)]
@@ -86,22 +85,17 @@ def table(root: Path, out: Path) -> dict:
     names = [n for n in (*ARMS, *REFS) if (root / n).is_dir()]
     cells, rows = [], []
     for name in names:
-        eps = []
-        for task in MM_TASKS:
-            p = root / name / task / "results.json"
-            if not p.is_file():
-                continue
-            res = json.loads(p.read_text())
+        eps, tasks = [], [t for t in MM_TASKS if (root / name / t / "results.json").is_file()]
+        for task in tasks:
+            res = json.loads((root / name / task / "results.json").read_text())
             # keep the pairing key (index, seed) unique across tasks: same order for every row
             eps += [e | {"task": task} for e in res["episodes"]]
             cells.append({"row": name, "task": task, "device": res["config"]["device"],
                           "policy": res["config"]["policy"], "episodes": len(res["episodes"]),
                           "summary": res["summary"], "wall_s": res.get("wall_s")})
         rows.append({"row": name, "label": ARMS[name][0] if name in ARMS else REFS[name],
-                     "variants": ARMS[name][1] if name in ARMS else [], "episodes": eps})
+                     "variants": ARMS[name][1] if name in ARMS else [], "tasks": tasks, "episodes": eps})
     base = next((r for r in rows if r["row"] == BASE), None)
-    for r in rows:
-        r["tasks"] = sorted({e["task"] for e in r["episodes"]}, key=MM_TASKS.index)
     for r in rows:
         r["summary"] = metrics.summarize(r["episodes"])
         paired = base is not None and r is not base and r["tasks"] == base["tasks"]

@@ -51,7 +51,8 @@ def study(names: list[str]) -> Study:
     tasks = tuple(env.get("TASKS", " ".join(ex.MM_TASKS)).split())
     demos = tuple(str(work / "demos_npz" / t) for t in tasks if (work / "demos_npz" / t).is_dir())
     return Study(
-        "stream_ablations", arms=_arms(names), preset="small", data=demos, mapdata=tuple(str(p) for p in [work / "npz"] if p.is_dir()),
+        "stream_ablations", arms=_arms(names), preset="small", data=demos,
+        mapdata=(str(work / "npz"),) if (work / "npz").is_dir() else (),  # none with SKIP_MAPDATA=1
         steps=int(env.get("STEPS", "1500")), tasks=tasks, episodes=int(env.get("EPT", "25")), seed=0,
         device=env.get("DEVICE", "cuda"), max_minutes=float(env.get("TRAIN_MIN", "6")),
         train_args=("--tokenizer-from", env.get("TOK", "checkpoints/uniwam-small-mapnav")),
@@ -85,8 +86,10 @@ def _pack(names: list[str], out: Path, dest: Path) -> int:
 
     dest.mkdir(parents=True, exist_ok=True)
     for n in names:
-        rows = json.loads((out / "parts" / f"train_{n}" / "results.json").read_text())["rows"]
-        run_dir = rows[0]["run_dir"]
+        row = json.loads((out / "parts" / f"train_{n}" / "results.json").read_text())["rows"][0]
+        run_dir = row["run_dir"]
+        if run_dir is None:  # the arm's training failed: its row says why
+            raise SystemExit(f"arm {n!r} has no trained checkpoint to pack: {row.get('note')}")
         with tempfile.TemporaryDirectory() as tmp:
             info = export_checkpoint(run_dir, os.path.join(tmp, n))
             with tarfile.open(dest / f"{n}.tar.xz.tmp", "w:xz") as tar:
