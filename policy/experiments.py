@@ -94,6 +94,9 @@ class Arm:
     variants: tuple[str, ...] = ()
     mapdata_fraction: float | None = None
     kind: str = "train"
+    # another training seed for this arm (None: the study's); evaluation starts stay the study's,
+    # so a Base arm under seed 1 is paired with Base on the same episodes: the seed-to-seed spread
+    train_seed: int | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "variants", _tuple(self.variants))
@@ -106,8 +109,12 @@ class Arm:
             if not any(math.isclose(f, v) for v in FRACTIONS):
                 raise ValueError(f"mapdata_fraction must be one of {FRACTIONS} or None; got {self.mapdata_fraction!r}")
             object.__setattr__(self, "mapdata_fraction", f)
-        if self.kind != "train" and (self.variants or self.mapdata_fraction is not None):
-            raise ValueError(f"reference arm {self.label!r} ({self.kind}) takes no variants or data fraction")
+        if self.train_seed is not None and (isinstance(self.train_seed, bool) or not isinstance(self.train_seed, int)
+                                            or self.train_seed < 0):
+            raise ValueError(f"train_seed must be a non-negative int or None; got {self.train_seed!r}")
+        if self.kind != "train" and (self.variants or self.mapdata_fraction is not None
+                                     or self.train_seed is not None):
+            raise ValueError(f"reference arm {self.label!r} ({self.kind}) takes no variants, data fraction or train seed")
 
     @classmethod
     def zero(cls, label: str = "stand still (zero)") -> Arm:
@@ -363,9 +370,14 @@ def _train_key(study: Study, arm: Arm, data: list[str]) -> tuple[str, dict]:
     cfg = apply(get_preset(study.preset), *arm.variants).to_dict()
     cfg.pop("name", None)
     spec = {"config": cfg, "preset": study.preset, "data": _data_identity(data), "steps": study.steps,
-            "seed": study.seed, "batch_size": study.batch_size, "tokenizer_steps": study.tokenizer_steps,
+            "seed": _arm_seed(study, arm), "batch_size": study.batch_size, "tokenizer_steps": study.tokenizer_steps,
             "train_args": list(study.train_args)}
     return _hash(spec), spec
+
+
+def _arm_seed(study: Study, arm: Arm) -> int:
+    """The seed an arm trains with (its own, else the study's)."""
+    return study.seed if arm.train_seed is None else arm.train_seed
 
 
 def _train_step(run_dir: Path) -> int:
@@ -381,7 +393,7 @@ def _train(study: Study, arm: Arm, data: list[str], run_dir: Path, progress: boo
     meta = _read_json(meta_path) if meta_path.is_file() else {"train_wall_s": 0.0, "calls": []}
     if has_checkpoint(str(run_dir)) and _train_step(run_dir) >= study.steps:
         return meta | {"trained_now": False}
-    argv = ["--preset", study.preset, "--steps", str(study.steps), "--seed", str(study.seed),
+    argv = ["--preset", study.preset, "--steps", str(study.steps), "--seed", str(_arm_seed(study, arm)),
             "--out", str(run_dir), "--device", study.device]
     for d in data:
         argv += ["--data", d]
@@ -470,7 +482,7 @@ def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, 
     rows = []
     for arm in study.arms:
         row = {"label": arm.label, "kind": arm.kind, "variants": list(arm.variants),
-               "mapdata_fraction": arm.mapdata_fraction, "status": "ok", "note": None, "params": None,
+               "mapdata_fraction": arm.mapdata_fraction, "train_seed": arm.train_seed, "status": "ok", "note": None, "params": None,
                "steps": study.steps if arm.kind == "train" else None, "steps_done": None, "train_wall_s": None,
                "trained_now": False, "eval_wall_s": 0.0, "run_dir": None, "data": None, "mapdata": None,
                "tasks": {}, "summary": None}

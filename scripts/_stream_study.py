@@ -21,7 +21,7 @@ from pathlib import Path
 from uniwam_policy import experiments as ex
 from uniwam_policy.experiments import Arm, Study
 
-# arm name -> (row label, variants of uniwam_policy.variants applied left to right)
+# arm name -> (row label, variants of uniwam_policy.variants applied left to right[, training seed])
 ARMS = {
     "a_unified": ("(a) unified tokens", ["a_unified"]),
     "b_separate": ("(b) separate experts", ["b_separate"]),
@@ -30,6 +30,9 @@ ARMS = {
     "d_mixed_independent": ("(d) mixed-stream, indep. (UniWAM-Base)", ["d_mixed_independent"]),
     # the report's EEF-frame ablation, on UniWAM-Base: base-frame instead of camera-frame targets
     "eef_base": ("(d) indep., base-frame EEF targets", ["d_mixed_independent", "eef_base"]),
+    # UniWAM-Base again with training seed 1 (same data, same evaluation starts): how far one
+    # retraining moves a row, the yardstick for every difference in the table
+    "base_seed1": ("(d) indep. (UniWAM-Base), training seed 1", ["d_mixed_independent"], 1),
 }
 
 
@@ -39,7 +42,8 @@ def _arms(names: list[str]) -> list[Arm]:
         if n == "ref":
             out += [Arm.zero(), Arm.expert()]
         elif n in ARMS:
-            out.append(Arm(*ARMS[n]))
+            label, variants, *seed = ARMS[n]
+            out.append(Arm(label, variants, train_seed=seed[0] if seed else None))
         else:
             raise SystemExit(f"unknown arm {n!r}; valid: {', '.join(ARMS)}, ref")
     return out

@@ -61,6 +61,10 @@ def test_arm_and_study_validation():
         Study("s", arms=(Arm("a"), Arm("a")))
     with pytest.raises(ValueError, match="mapdata"):
         Study("s", arms=(Arm("a", mapdata_fraction=0.5),))
+    with pytest.raises(ValueError, match="train_seed"):
+        Arm("s", train_seed=-1)
+    with pytest.raises(ValueError, match="train seed"):
+        Arm("z", kind="zero", train_seed=1)
     assert Arm("a", "no_causal_mask").variants == ("no_causal_mask",)
     assert Arm.zero().kind == "zero" and Arm.expert().kind == "expert"
 
@@ -88,7 +92,7 @@ def fake_eval(monkeypatch):
     calls = []
 
     def evaluate(cfg, out_dir=None, *, progress=True, initial_configs=None):
-        calls.append((cfg.policy, cfg.task, cfg.episodes))
+        calls.append((cfg.policy, cfg.task, cfg.episodes, cfg.seed))
         eps = _fake_records(cfg.policy, cfg.episodes, cfg.task)
         from uniwam_sim import metrics
 
@@ -243,3 +247,17 @@ def test_an_unfinished_training_resumes_in_its_dir(tmp_path, episode_dir, fake_e
     assert len(calls) == 2 and second["run_dir"] == first["run_dir"]
     assert second["status"] == "ok" and second["steps_done"] == 2
     assert len(fake_eval) == 2  # scored again at the new step
+
+
+def test_an_arm_with_its_own_train_seed_trains_apart_and_is_scored_on_the_same_starts(
+        tmp_path, episode_dir, fake_eval, spy_train):
+    study = Study("t", arms=(Arm("base"), Arm("base, seed 1", train_seed=1)), preset="tiny",
+                  data=(episode_dir,), steps=2, tokenizer_steps=1, batch_size=2, tasks=("map-nav",),
+                  episodes=2, setting="tiny")
+    res = ex.run_study(study, tmp_path / "out", progress=False, log=lambda m: None)
+    seeds = [argv[argv.index("--seed") + 1] for argv in spy_train]
+    assert seeds == ["0", "1"]
+    base, seed1 = res["rows"]
+    assert base["run_dir"] != seed1["run_dir"] and seed1["train_seed"] == 1 and base["train_seed"] is None
+    # both rows scored from the study's seeded starts, so they pair episode by episode
+    assert [(c[0], c[3]) for c in fake_eval] == [(base["run_dir"], 0), (seed1["run_dir"], 0)]
