@@ -6,6 +6,8 @@ Study, built the same way in every process so that all of them share one cache.
     python scripts/_stream_study.py table          # assemble every row from the cache
     python scripts/_stream_study.py pack DEST      # each trained arm of ARMS as DEST/<arm>.tar.xz
                                                    # (bf16 weights, no optimizer: to score elsewhere)
+    python scripts/_stream_study.py cells DEST     # each arm's scored cells as DEST/<arm>/<task>/results.json
+                                                   # (the layout scripts/_stream_score_packs.py reads)
 
 Environment: WORK (data under $WORK/npz and $WORK/demos_npz/<task>, cache under $WORK/cache),
 OUT (results), ARMS, STEPS, TRAIN_MIN, EPT (episodes per task), EVAL_WORKERS (per process),
@@ -64,12 +66,15 @@ def study(names: list[str]) -> Study:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in ("train", "eval", "table", "pack"):
+    if not argv or argv[0] not in ("train", "eval", "table", "pack", "cells"):
         raise SystemExit(__doc__)
     cmd, env = argv[0], os.environ
     cache, out = Path(env["WORK"]) / "cache", Path(env["OUT"])
-    if cmd == "pack":
-        return _pack(env.get("ARMS", " ".join(ARMS)).split(), out, Path(argv[1]))
+    if cmd in ("pack", "cells"):
+        if len(argv) != 2:
+            raise SystemExit(f"{cmd} needs DEST\n{__doc__}")
+        names = env.get("ARMS", " ".join(ARMS)).split()
+        return (_pack if cmd == "pack" else _cells)(names, out, Path(argv[1]))
     if cmd == "table":
         names = env.get("ARMS", " ".join(ARMS)).split() + ["ref"]
         res = ex.run_study(study(names), out / "stream_ablations", cache_dir=cache, on_error="record")
@@ -100,6 +105,26 @@ def _pack(names: list[str], out: Path, dest: Path) -> int:
                 tar.add(os.path.join(tmp, n), arcname=Path(run_dir).name)
         os.replace(dest / f"{n}.tar.xz.tmp", dest / f"{n}.tar.xz")
         print(n, Path(run_dir).name, info, (dest / f"{n}.tar.xz").stat().st_size, "bytes packed")
+    return 0
+
+
+def _cells(names: list[str], out: Path, dest: Path) -> int:
+    import json
+    import shutil
+
+    n = 0
+    for name in names:
+        path = out / "parts" / f"eval_{name}" / "results.json"
+        if not path.is_file():
+            print(f"{name}: not scored here ({path} missing)")
+            continue
+        for task, cell in json.loads(path.read_text())["rows"][0].get("tasks", {}).items():
+            src = Path(cell["dir"]) / "results.json"
+            if src.is_file():
+                (dest / name / task).mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(src, dest / name / task / "results.json")
+                n += 1
+    print(f"{n} cells copied under {dest}")
     return 0
 
 
