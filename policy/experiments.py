@@ -35,6 +35,11 @@ sources and the number of steps and batch size (the budget) do not depend on ``f
 drops the MAP-Data source. An arm with ``mapdata_fraction=None`` uses the ``mapdata`` directories
 whole.
 
+**Training seed.** ``Arm(train_seed=n)`` trains that arm with seed ``n`` instead of
+``Study.seed`` (a separate run in the cache) and still scores it from the study's starts, so
+``Arm("Base, seed 1", train_seed=1)`` beside ``Arm("Base")`` gives the seed-to-seed spread, paired
+episode by episode.
+
 **Variants not there yet.** A variant name missing from ``uniwam_policy.variants.NAMES`` at run
 time skips its arm with a note in the table (it is not an error).
 
