@@ -191,6 +191,12 @@ def main(argv: list[str] | None = None) -> int:
         if state.get("preset") not in (None, args.preset):
             print(f"note: resuming a {state['preset']!r} checkpoint from {args.out} "
                   f"(ignoring --preset {args.preset})", file=sys.stderr)
+        if int(state.get("step", 0)) >= args.steps:
+            # leave a finished run untouched: rewriting identical weights would change the
+            # checkpoint's file times, which key evaluation resume (uniwam_sim.evaluate)
+            print(f"{args.out}: already trained to step {state['step']} (--steps {args.steps}); "
+                  "nothing to do", file=sys.stderr)
+            return 0
     else:
         from .variants import apply as apply_variants
 
@@ -291,9 +297,6 @@ def main(argv: list[str] | None = None) -> int:
                       f"checkpoint saved in {args.out}", file=sys.stderr)
                 break
     pool.shutdown(wait=True, cancel_futures=True)
-    if start >= total:
-        state["step"] = max(start, int(state["step"]))
-        save_checkpoint(args.out, model, tokenizer, cfg, stats, state, opt)
     if os.path.isfile(log_path):
         plot_losses(log_path, os.path.join(args.out, "loss_curve.png"))
     return 0

@@ -46,6 +46,14 @@ def test_train_two_steps_then_resume(runs):
     assert abs(ra[-1]["loss"] - rows[-1]["loss"]) < 1e-4
 
 
+def test_rerunning_a_finished_run_leaves_its_files_untouched(runs):
+    a = runs[0]
+    before = {f: os.stat(os.path.join(a, f)).st_mtime_ns for f in os.listdir(a)}
+    assert main(ARGS + ["--steps", "4", "--out", a]) == 0  # already at step 4
+    assert main(ARGS + ["--steps", "3", "--out", a]) == 0  # fewer steps than done
+    assert {f: os.stat(os.path.join(a, f)).st_mtime_ns for f in os.listdir(a)} == before
+
+
 def test_checkpoint_loads_without_pickle(runs, monkeypatch):
     a = runs[0]
     files = sorted(os.listdir(a))
