@@ -447,6 +447,11 @@ def train_distributed(args) -> int:
         if resumed:
             with open(os.path.join(args.out, "train_state.json")) as f:
                 state = json.load(f)
+            if int(state.get("step", 0)) >= args.steps:  # every rank reads the same file
+                if env.is_main:  # a finished run is left untouched (as in train.main)
+                    print(f"{args.out}: already trained to step {state['step']} "
+                          f"(--steps {args.steps}); nothing to do", file=sys.stderr)
+                return 0
         strategy = args.strategy or default_strategy(state.get("preset") or args.preset)
         # FSDP: ranks other than 0 never hold the full model (paper: 22.6 GB fp32 + 45 GB AdamW)
         light = strategy == "fsdp" and not env.is_main
@@ -574,10 +579,6 @@ def train_distributed(args) -> int:
                                  env, strategy)
         if log is not None:
             log.close()
-        if start >= total:
-            state["step"] = max(start, int(state["step"]))
-            save_distributed(args.out, step_mod, core, opt, tokenizer, cfg, stats, state, env,
-                             strategy)
         if env.is_main and os.path.isfile(log_path):
             plot_losses(log_path, os.path.join(args.out, "loss_curve.png"))
         dist.barrier()

@@ -117,6 +117,13 @@ def test_sharded_losses_equal_objective_in_one_process():
         torch.testing.assert_close(got[k], ref[k], rtol=1e-6, atol=1e-7)
 
 
+def test_rerunning_a_finished_distributed_run_leaves_its_files_untouched(runs):
+    fsdp = runs[2]
+    before = {f: os.stat(os.path.join(fsdp, f)).st_mtime_ns for f in os.listdir(fsdp)}
+    torchrun(fsdp, 4, "--strategy", "ddp")  # already at step 4: every rank returns at once
+    assert {f: os.stat(os.path.join(fsdp, f)).st_mtime_ns for f in os.listdir(fsdp)} == before
+
+
 def test_rank_rows_split():
     assert [rank_rows(5, 2, r) for r in range(2)] == [(0, 3), (3, 5)]
     with pytest.raises(ValueError):
