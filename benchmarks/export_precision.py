@@ -55,7 +55,8 @@ def main(argv=None) -> int:
     t1 = time.time()
     train(["--preset", "tiny", "--data", str(work / "npz"), "--steps", str(a.steps), "--seed", "0",
            "--out", str(work / "fp32"), "--no-progress"])
-    t_train = time.time() - t1
+    log = [json.loads(x) for x in open(work / "fp32" / "train_log.jsonl")]
+    t_train = log[-1].get("time_s", time.time() - t1)  # a rerun finds the run done: take the log's
     if not has_checkpoint(str(work / "bf16")):
         export_checkpoint(str(work / "fp32"), str(work / "bf16"))
 
@@ -76,7 +77,8 @@ def main(argv=None) -> int:
     d_head = sorted(abs(x["head_error_rad"] - y["head_error_rad"]) * 180 / math.pi
                     for x, y in zip(e16, e32, strict=True))
     res = {
-        "machine": machine, "steps": a.steps, "episodes": a.episodes, "data_s": round(t_data, 1),
+        "machine": machine, "steps": a.steps, "episodes": a.episodes,
+        "data_s": round(t_data, 1),  # ~0 when an earlier run's data was reused
         "train_s": round(t_train, 1), "eval_s": {k: round(v, 1) for k, v in t_eval.items()},
         "fp32": runs["fp32"]["summary"], "bf16": runs["bf16"]["summary"],
         "paired_bf16_minus_fp32": {m: {"diff": c["diff"], "diff_ci": c["diff_ci"]} for m, c in cmp.items()},
