@@ -274,6 +274,34 @@ def bench_train(preset, dev, batch, iters, warmup, compile_layers=False):
                     "excluded)"}
 
 
+def set_inductor_config(items: list[str]) -> dict:
+    """["triton.enable_pdl=True", ...] -> set each torch._inductor.config entry; returns
+    {key: value}. The value is a Python literal (True, 3, "x") or else taken as a string."""
+    import ast
+
+    from torch._inductor import config as ind
+
+    done = {}
+    for item in items:
+        key, eq, raw = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--inductor wants KEY=VALUE, got {item!r}")
+        *parents, leaf = key.split(".")
+        obj = ind
+        for part in parents:
+            obj = getattr(obj, part, None)
+        if obj is None or not hasattr(obj, leaf):
+            raise ValueError(f"--inductor {key!r}: torch._inductor.config has no such entry "
+                             f"(torch {torch.__version__})")
+        try:
+            value = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            value = raw
+        setattr(obj, leaf, value)
+        done[key] = value
+    return done
+
+
 def main(argv=None):
     p = argparse.ArgumentParser()
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -298,7 +326,11 @@ def main(argv=None):
                    help="timed calls for eager mode (slow at the paper scale)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (1 is steadier on a shared, oversubscribed host)")
+    p.add_argument("--inductor", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a torch._inductor.config entry for the compiled modes, e.g. "
+                        "triton.enable_pdl=True (repeatable; recorded in the results)")
     a = p.parse_args(argv)
+    inductor = set_inductor_config(a.inductor)
     if a.threads:
         torch.set_num_threads(a.threads)
     if a.cpu:
@@ -323,7 +355,8 @@ def main(argv=None):
            "threads": torch.get_num_threads(), "latency": [], "train": None,
            "peaks_assumed": {"flops": peaks[0], "bytes_per_s": peaks[1]} if peaks else None,
            "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "loadavg_start": os.getloadavg() if hasattr(os, "getloadavg") else None}
+           "loadavg_start": os.getloadavg() if hasattr(os, "getloadavg") else None,
+           "inductor_config": inductor}
     print(f"device: {name}", flush=True)
     path = a.out or os.path.join(
         os.path.dirname(os.path.abspath(__file__)), "results",
