@@ -11,7 +11,9 @@ Study, built the same way in every process so that all of them share one cache.
 
 Environment: WORK (data under $WORK/npz and $WORK/demos_npz/<task>, cache under $WORK/cache),
 OUT (results), ARMS, STEPS, TRAIN_MIN, EPT (episodes per task), EVAL_WORKERS (per process),
-DEVICE, TOK (the frozen tokenizer's checkpoint), TASKS.
+DEVICE, TOK (the frozen tokenizer's checkpoint), TASKS (whose demos train every arm), EVAL_TASKS
+(the tasks an `eval` scores; default TASKS). Narrow EVAL_TASKS, never TASKS, to score a subset:
+TASKS picks the training data, so changing it names other training runs.
 """
 
 from __future__ import annotations
@@ -55,11 +57,12 @@ def study(names: list[str]) -> Study:
     env = os.environ
     work = Path(env["WORK"])
     tasks = tuple(env.get("TASKS", " ".join(ex.MM_TASKS)).split())
+    eval_tasks = tuple(env.get("EVAL_TASKS", " ".join(tasks)).split())
     demos = tuple(str(work / "demos_npz" / t) for t in tasks if (work / "demos_npz" / t).is_dir())
     return Study(
         "stream_ablations", arms=_arms(names), preset="small", data=demos,
         mapdata=(str(work / "npz"),) if (work / "npz").is_dir() else (),  # none with SKIP_MAPDATA=1
-        steps=int(env.get("STEPS", "1500")), tasks=tasks, episodes=int(env.get("EPT", "25")), seed=0,
+        steps=int(env.get("STEPS", "1500")), tasks=eval_tasks, episodes=int(env.get("EPT", "25")), seed=0,
         device=env.get("DEVICE", "cuda"), max_minutes=float(env.get("TRAIN_MIN", "6")),
         train_args=("--tokenizer-from", env.get("TOK", "checkpoints/uniwam-small-mapnav")),
         eval_workers=int(env.get("EVAL_WORKERS", "3")), setting="one-session")
