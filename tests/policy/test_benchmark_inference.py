@@ -1,20 +1,13 @@
 """benchmarks/inference.py's --inductor KEY=VALUE parsing (the run itself needs a GPU)."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from _scripts import load_repo_script
 from torch._inductor import config as inductor_config
-
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "inference.py"
 
 
 @pytest.fixture
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_inference", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_repo_script("benchmarks/inference.py")
 
 
 def test_inductor_entries_are_set_and_recorded(bench):

@@ -1,21 +1,14 @@
 """scripts/_stream_study.py builds one Study in every process: EVAL_TASKS narrows what an `eval`
 scores without changing the training data, so a subset is scored from the same trained runs."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from _scripts import load_repo_script
 from uniwam_policy import experiments as ex
-
-_PATH = Path(__file__).resolve().parents[2] / "scripts" / "_stream_study.py"
 
 
 @pytest.fixture
 def script():
-    spec = importlib.util.spec_from_file_location("stream_study_script", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_repo_script("scripts/_stream_study.py")
 
 
 def _train_keys(study):
