@@ -193,3 +193,27 @@ def test_eval_scores_manipulation_tasks_with_success_rates(tmp_path, task):
     else:
         assert ep["range"] is None and res["summary"]["E_pos_cm"]["overall"] is None
     assert "| expert |" in (tmp_path / "results.md").read_text()
+
+
+def test_cpu_policy_runs_one_torch_thread_whatever_the_core_count(tmp_path, monkeypatch):
+    # scores depend on the thread count (float reduction order, amplified by the closed loop):
+    # it must not follow the machine's cores or the worker count
+    import torch
+    import uniwam_sim.evaluate as ev
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(ev.os, "cpu_count", lambda: 16)
+    before = torch.get_num_threads()
+    try:
+        for workers in (1, 2):
+            torch.set_num_threads(2)
+            ev._limit_cpu_threads(EvalConfig(policy="zero", workers=workers, device="cpu"))
+            assert torch.get_num_threads() == 1
+        res = evaluate(EvalConfig(policy="zero", episodes=1, seed=5, video_episodes=()), tmp_path, progress=False)
+        assert res["episodes"][0]["torch_threads"] == 1  # recorded with the scores
+        monkeypatch.setenv("OMP_NUM_THREADS", "2")  # the user's choice is left alone
+        torch.set_num_threads(2)
+        ev._limit_cpu_threads(EvalConfig(policy="zero", device="cpu"))
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

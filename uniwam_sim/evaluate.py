@@ -176,17 +176,21 @@ def _make_env(cfg: EvalConfig, policy):
 
 
 def _limit_cpu_threads(cfg: EvalConfig) -> None:
-    """Give a CPU policy at most its share of the cores, unless the user set OMP_NUM_THREADS.
+    """One torch thread per worker for a CPU policy, unless the user set OMP_NUM_THREADS.
 
-    Each worker steps MuJoCo, renders and runs the policy in turn; more torch threads than its
-    share make OpenMP spin against the renderer and the other workers (UniWAM small, one chunk,
-    on a loaded 2-core VM: 8.5 s with 2 threads, 0.55 s with 1).
+    Two reasons. Determinism: a float reduction split over another number of threads rounds
+    differently, and the closed loop amplifies that (the same tiny map-nav checkpoint, 8 seeded
+    episodes, 2 threads against 1: 7 of 8 ended at other poses, up to 2.7 cm apart), so a thread
+    count taken from the core count would make the scores depend on the machine and on ``workers``. Speed:
+    each worker steps MuJoCo, renders and runs the policy in turn, and more threads make OpenMP
+    spin against the renderer and the other workers (UniWAM small, one chunk, on a loaded 2-core
+    VM: 8.5 s with 2 threads, 0.55 s with 1). Use more workers for throughput.
     """
     if cfg.device != "cpu" or "OMP_NUM_THREADS" in os.environ or "torch" not in sys.modules:
         return
     import torch
 
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // (2 * cfg.workers)))
+    torch.set_num_threads(1)
 
 
 def _worker_init(cfg: EvalConfig) -> None:
@@ -227,6 +231,8 @@ def _worker_run(job: tuple[int, str | None, dict | None]) -> dict:
         for h in hooks:
             h.close()
         env.tick_hooks[:] = []
+    # CPU scores depend on it (see _limit_cpu_threads): recorded so a rerun can match it
+    rec["torch_threads"] = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
     return rec
 
 
