@@ -199,6 +199,7 @@ def test_cpu_policy_runs_one_torch_thread_whatever_the_core_count(tmp_path, monk
     # scores depend on the thread count (float reduction order, amplified by the closed loop):
     # it must not follow the machine's cores or the worker count
     import torch
+
     import uniwam_sim.evaluate as ev
 
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
@@ -210,10 +211,11 @@ def test_cpu_policy_runs_one_torch_thread_whatever_the_core_count(tmp_path, monk
             ev._limit_cpu_threads(EvalConfig(policy="zero", workers=workers, device="cpu"))
             assert torch.get_num_threads() == 1
         res = evaluate(EvalConfig(policy="zero", episodes=1, seed=5, video_episodes=()), tmp_path, progress=False)
-        assert res["episodes"][0]["torch_threads"] == 1  # recorded with the scores
+        assert res["torch_threads"] == 1  # recorded with the scores
         monkeypatch.setenv("OMP_NUM_THREADS", "2")  # the user's choice is left alone
         torch.set_num_threads(2)
         ev._limit_cpu_threads(EvalConfig(policy="zero", device="cpu"))
         assert torch.get_num_threads() == 2
+        assert ev.cpu_torch_threads(EvalConfig(policy="zero", device="cpu")) == 2
     finally:
         torch.set_num_threads(before)

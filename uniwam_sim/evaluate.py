@@ -193,6 +193,15 @@ def _limit_cpu_threads(cfg: EvalConfig) -> None:
     torch.set_num_threads(1)
 
 
+def cpu_torch_threads(cfg: EvalConfig) -> int | None:
+    """The torch threads a CPU policy's worker runs (1, or the user's OMP_NUM_THREADS); None on
+    a GPU. Recorded with the results, since CPU scores depend on it (see _limit_cpu_threads)."""
+    if cfg.device != "cpu":
+        return None
+    omp = os.environ.get("OMP_NUM_THREADS")
+    return 1 if omp is None else (int(omp) if omp.strip().isdigit() else None)
+
+
 def _worker_init(cfg: EvalConfig) -> None:
     from .policies import resolve
     from .registry import task_streams
@@ -231,8 +240,6 @@ def _worker_run(job: tuple[int, str | None, dict | None]) -> dict:
         for h in hooks:
             h.close()
         env.tick_hooks[:] = []
-    # CPU scores depend on it (see _limit_cpu_threads): recorded so a rerun can match it
-    rec["torch_threads"] = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
     return rec
 
 
@@ -370,6 +377,7 @@ def evaluate(cfg: EvalConfig, out_dir: str | os.PathLike | None = None, *, progr
         "summary": metrics.summarize(records),
         "episodes": records,
         "wall_s": time.perf_counter() - t0,
+        "torch_threads": cpu_torch_threads(cfg),
     }
     if len(todo) < len(jobs):
         results["resumed_episodes"] = len(jobs) - len(todo)  # wall_s counts this run only
