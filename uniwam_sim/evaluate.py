@@ -181,16 +181,16 @@ def _limit_cpu_threads(cfg: EvalConfig) -> None:
     Two reasons. Determinism: a float reduction split over another number of threads rounds
     differently, and the closed loop amplifies that (the same tiny map-nav checkpoint, 8 seeded
     episodes, 2 threads against 1: 7 of 8 ended at other poses, up to 2.7 cm apart), so a thread
-    count taken from the core count would make the scores depend on the machine and on ``workers``. Speed:
-    each worker steps MuJoCo, renders and runs the policy in turn, and more threads make OpenMP
-    spin against the renderer and the other workers (UniWAM small, one chunk, on a loaded 2-core
-    VM: 8.5 s with 2 threads, 0.55 s with 1). Use more workers for throughput.
+    count taken from the core count would make the scores depend on the machine and on
+    ``workers``. Speed: each worker steps MuJoCo, renders and runs the policy in turn, and more
+    threads make OpenMP spin against the renderer and the other workers (UniWAM small, one chunk,
+    on a loaded 2-core VM: 8.5 s with 2 threads, 0.55 s with 1). Use more workers for throughput.
     """
     if cfg.device != "cpu" or "OMP_NUM_THREADS" in os.environ or "torch" not in sys.modules:
         return
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(cpu_torch_threads(cfg))  # the count the results record
 
 
 def cpu_torch_threads(cfg: EvalConfig) -> int | None:
