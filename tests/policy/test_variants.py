@@ -294,3 +294,26 @@ def test_eef_base_frame_targets_and_policy_conversion(episodes, tokenizer, obs, 
     out = pol.infer(obs)["manip"]
     np.testing.assert_allclose(out, eef_change_frame(eye, np.linalg.inv(obs["T_base_cam"])),
                                atol=1e-5)
+
+
+@torch.no_grad()
+def test_compiled_static_kv_step_of_separate_experts_equals_eager():
+    """What the ``compilefull+cudagraph`` modes run for arch "separate", less the CUDA graph:
+    the prefill and the action step each compiled whole by inductor. Its per-stream row slices
+    route rows to two action DiTs inside one graph, the one layout the default arch does not
+    cover (about 60 s of compilation on a 2-core CPU)."""
+    m = _model("b_separate")
+    inp = model_inputs(m.cfg, {"manip": 2, "nav": 1}, seed=3)
+    args = {k: inp[k] for k in ("counts", "lat_cur", "text_ids", "text_mask", "state",
+                                "state_valid")}
+    noise = inp["actions"]
+    prefix = {s: torch.randn_like(v) for s, v in noise.items()}
+    R = m.action_tokens(m.cfg.model.horizon)
+    ref_cache = m.prefill(**args, reserve=R)
+    cache = torch.compile(m.prefill, dynamic=False)(**args, reserve=R)
+    step = torch.compile(m.action_step, dynamic=False)
+    a = euler_sample(lambda x, sg: m.action_step(ref_cache, x, sg), noise, 4, prefix=prefix,
+                     prefix_len=3)
+    b = euler_sample(lambda x, sg: step(cache, x, sg), noise, 4, prefix=prefix, prefix_len=3)
+    for s in a:
+        torch.testing.assert_close(b[s], a[s], atol=1e-5, rtol=0)
