@@ -39,6 +39,11 @@ def test_outputs_are_written(expert_run):
     assert set(saved["summary"]["E_pos_cm"]) == {"short", "mid", "long", "overall"}
     md = (out / "results.md").read_text()
     assert "| Policy | Short E_pos" in md and "| expert |" in md
+    # CPU scores depend on the CPU's SIMD level: the machine is saved and named in the summary
+    from uniwam_sim.machine import cpu_simd
+
+    assert saved["machine"]["cpu_simd"] == cpu_simd() and saved["machine"]["mujoco"]
+    assert f"({cpu_simd()})" in md
     png = cv2.imread(str(out / "trajectories.png"))
     assert png is not None and png.shape[0] > 100 and png.std() > 10
     import imageio_ffmpeg

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from . import metrics
+from . import machine, metrics
 from .errors import UniwamError
 from .fileio import write_text_atomic
 
@@ -191,6 +191,15 @@ def _limit_cpu_threads(cfg: EvalConfig) -> None:
     import torch
 
     torch.set_num_threads(cpu_torch_threads(cfg))  # the count the results record
+
+
+def _gpu(cfg: EvalConfig) -> dict:
+    """{"gpu": card name} for a policy on a CUDA device, else {}."""
+    if not str(cfg.device).startswith("cuda"):
+        return {}
+    import torch
+
+    return {"gpu": torch.cuda.get_device_name(torch.device(cfg.device))}
 
 
 def cpu_torch_threads(cfg: EvalConfig) -> int | None:
@@ -378,6 +387,8 @@ def evaluate(cfg: EvalConfig, out_dir: str | os.PathLike | None = None, *, progr
         "episodes": records,
         "wall_s": time.perf_counter() - t0,
         "torch_threads": cpu_torch_threads(cfg),
+        # CPU scores depend on the CPU's SIMD level as well as on the thread count
+        "machine": machine.describe(**_gpu(cfg)),
     }
     if len(todo) < len(jobs):
         results["resumed_episodes"] = len(jobs) - len(todo)  # wall_s counts this run only
@@ -493,6 +504,13 @@ def write_results(results: dict, out_dir: str | os.PathLike) -> None:
         "Stop reasons: " + ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items())),
         "",
     ]
+    if "machine" in results:  # results written before the machine was recorded have none
+        m = results["machine"]
+        threads = results.get("torch_threads")
+        md += [f"Machine: {m['cpu']} ({m['cpu_simd']}), {m['cores_available']} cores"
+               + (f", torch on {threads} CPU thread(s)" if threads else "")
+               + (f", {m['gpu']}" if m.get("gpu") else "")
+               + f", torch {m.get('torch', '-')}, MuJoCo {m.get('mujoco', '-')}.", ""]
     write_text_atomic(out / "results.md", "\n".join(md))
     if cfg["task"] == "map-nav":  # top-down plots need the procedural room of map-nav
         from .viz import plot_trajectories
