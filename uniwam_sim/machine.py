@@ -3,7 +3,7 @@
 CPU closed-loop scores are not bit-portable: torch picks its CPU kernels by SIMD level (AVX-512,
 AVX2 or scalar), their float sums round differently, and the closed loop amplifies that into
 other final poses. The README's 30-episode map-nav command gives Overall E_pos 163.29 cm on an
-AMD EPYC (AVX2) and 162.18 cm on an Intel Xeon (AVX-512) VM; forcing the scalar kernels
+AMD EPYC (AVX2) and 162.18 cm on an Intel Xeon VM (its level unrecorded); forcing the scalar kernels
 (``ATEN_CPU_CAPABILITY=default``) on the EPYC gives 158.17 cm. So every result records the CPU
 and its SIMD level, and nothing here imports torch (the versions come from package metadata).
 """
