@@ -50,7 +50,6 @@ data, so ``import uniwam_policy.experiments`` stays free of the simulator.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import glob
 import hashlib
@@ -58,7 +57,6 @@ import io
 import json
 import math
 import os
-import platform
 import re
 import shutil
 import sys
@@ -240,13 +238,9 @@ def device_name(device: str = "cpu") -> str:
             return torch.cuda.get_device_name(idx)
         except Exception as e:  # noqa: BLE001 - a name is informative only
             return f"{device} (name unavailable: {type(e).__name__})"
-    model = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    return f"CPU {model} ({os.cpu_count()} cores)"
+    from uniwam_sim.machine import cpu_model  # lazily: the model code needs no simulator
+
+    return f"CPU {cpu_model()} ({os.cpu_count()} cores)"
 
 
 def param_count(run_dir) -> int | None:

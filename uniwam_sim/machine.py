@@ -31,7 +31,7 @@ def _cpuinfo_field(name: str) -> str | None:
 
 
 def cpu_model() -> str:
-    return _cpuinfo_field("model name") or platform.processor() or "unknown"
+    return _cpuinfo_field("model name") or platform.processor() or platform.machine() or "unknown"
 
 
 def cpu_simd() -> str:
