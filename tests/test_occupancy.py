@@ -85,3 +85,16 @@ def test_segment_cells_is_exact_supercover():
     # Crosses x = 0.05 at t ~ 0.31, y = 0.05 at t = 0.8, x = 0.10 at t ~ 0.69.
     assert list(zip(rows.tolist(), cols.tolist(), strict=True)) == [(0, 0), (0, 1), (0, 2), (1, 2)]
     assert t[0] == 0.0 and np.all(np.diff(t) > 0)
+
+
+def test_room_layout_piece_lookup_names_the_valid_pieces():
+    from uniwam_sim.errors import UnknownNameError
+    from uniwam_sim.scenes.room import generate_room
+
+    room = generate_room(3)
+    first = room.pieces[0]
+    assert room.piece(first.name) is first
+    with pytest.raises(UnknownNameError, match=first.name) as e:
+        room.piece(first.name + "_typo")
+    assert isinstance(e.value, KeyError)  # callers catching KeyError still work
+    assert "Did you mean" in str(e.value)

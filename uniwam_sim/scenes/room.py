@@ -17,6 +17,7 @@ import cv2
 import mujoco
 import numpy as np
 
+from ..errors import check_name
 from ..occupancy import Grid, navigable, rasterize
 from .furniture import CATEGORIES, FurnitureSpec, add_furniture, sample_size
 
@@ -79,10 +80,11 @@ class RoomLayout:
         return self.grid.origin
 
     def piece(self, name: str) -> Piece:
+        """The piece called ``name``; an unknown name raises UnknownNameError (a KeyError) listing the valid ones."""
         for p in self.pieces:
             if p.name == name:
                 return p
-        raise KeyError(f"no piece {name!r}; pieces: {[p.name for p in self.pieces]}")
+        check_name(f"piece of room layout seed {self.seed}", name, [p.name for p in self.pieces])
 
 
 _COLORS = {
