@@ -34,11 +34,17 @@ def best_rate(fn, n: int, repeats: int = 3) -> float:
 
 
 def main() -> int:
+    from uniwam_sim.render import RENDER_QUALITY  # sets MUJOCO_GL=egl before mujoco loads
+
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quality", default="fast", choices=["fast", "quality"])
+    ap.add_argument("--quality", default="fast", choices=list(RENDER_QUALITY))
     ap.add_argument("--renders", type=int, default=100, help="4-camera observations per timing run")
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "sim_throughput.json"))
+    ap.add_argument("--out", default=None,
+                    help="default results/sim_throughput.json (fast) or results/sim_throughput_QUALITY.json")
     args = ap.parse_args()
+    if args.out is None:
+        name = "sim_throughput.json" if args.quality == "fast" else f"sim_throughput_{args.quality}.json"
+        args.out = str(Path(__file__).parent / "results" / name)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -62,6 +68,8 @@ def main() -> int:
     ticks_per_s = best_rate(tick, 150)
     env._place_robot(ref_pose)
 
+    if not env.renderer.quality.multisample:  # as the harness makes its context (render.Renderer)
+        m.vis.quality.offsamples = 0
     bare = mujoco.Renderer(m, height=320, width=384)
     bare.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = env.renderer.quality.shadows
     bare.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = env.renderer.quality.reflections

@@ -83,6 +83,8 @@ def _train(argv: list[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .render import RENDER_QUALITY
+
     p = argparse.ArgumentParser(prog="uniwam-sim", description="MuJoCo testbed for UniWAM and MAP navigation")
     sub = p.add_subparsers(dest="verb", required=True)
 
@@ -96,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="spread episodes over a Ray cluster (ADDRESS as for ray.init; 'local' starts one)")
     e.add_argument("--out", default="runs/eval")
-    e.add_argument("--render-quality", default="fast", choices=["fast", "quality"])
+    e.add_argument("--render-quality", default="fast", choices=list(RENDER_QUALITY),
+                   help="fast: no shadows; quality: shadows, reflections; draft: fast without anti-aliasing")
     e.add_argument("--execute-steps", type=int, default=16, help="waypoints executed per chunk")
     e.add_argument("--videos", type=int, default=1, help="how many episodes get an MP4 of the nav camera")
     e.add_argument("--record", action="store_true", help="write one MCAP per episode under OUT/episodes")

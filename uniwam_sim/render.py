@@ -2,7 +2,10 @@
 
 Render quality is a named setting (:data:`RENDER_QUALITY`): on CPU machines (Mesa llvmpipe) the
 shadow pass dominates: at 384x320, 4096 shadow maps give ~10 renders/s and no shadows ~200/s.
-``fast`` (the default) turns shadows and reflections off; ``quality`` keeps them.
+``fast`` (the default) turns shadows and reflections off; ``quality`` keeps them; ``draft`` is
+``fast`` without multisample anti-aliasing (MuJoCo's 4x ``offsamples``), which halves the cost of
+a CPU render again (a 384x320 scene view 14 -> 7 ms on a 2-core AMD EPYC VM) at the price of
+aliased edges. Segmentation ids are the same with or without multisampling.
 The GL backend is chosen by ``MUJOCO_GL`` (``uniwam_sim`` sets ``egl`` unless it is already set).
 """
 
@@ -24,11 +27,13 @@ class RenderQuality:
     shadows: bool
     reflections: bool
     skybox: bool = False
+    multisample: bool = True  # False: render with 0 offscreen samples instead of the model's
 
 
 RENDER_QUALITY = {
     "fast": RenderQuality(shadows=False, reflections=False),
     "quality": RenderQuality(shadows=True, reflections=True),
+    "draft": RenderQuality(shadows=False, reflections=False, multisample=False),
 }
 
 
@@ -66,10 +71,22 @@ class Renderer:
         self.model = model
         self.width, self.height = width, height
         _ensure_headless_backend()
-        self._rgb = mujoco.Renderer(model, height=height, width=width)
+        self._rgb = self._new_renderer()
         self._seg: mujoco.Renderer | None = None
         self._apply_flags(self._rgb)
         self._cam_ids: dict[str, int] = {}
+
+    def _new_renderer(self) -> mujoco.Renderer:
+        """A mujoco.Renderer at this size; without multisampling the model's ``offsamples`` is
+        set to 0 while its GL context is made (the context reads it once) and then restored."""
+        q = self.model.vis.quality
+        samples = q.offsamples
+        if not self.quality.multisample:
+            q.offsamples = 0
+        try:
+            return mujoco.Renderer(self.model, height=self.height, width=self.width)
+        finally:
+            q.offsamples = samples
 
     def _apply_flags(self, r: mujoco.Renderer) -> None:
         flags = r.scene.flags
@@ -99,7 +116,7 @@ class Renderer:
     def segmentation(self, data: mujoco.MjData, camera: str) -> np.ndarray:
         """(H, W) int32 geom ids (-1 background)."""
         if self._seg is None:
-            self._seg = mujoco.Renderer(self.model, height=self.height, width=self.width)
+            self._seg = self._new_renderer()
             self._seg.enable_segmentation_rendering()
         self._seg.update_scene(data, camera=self.camera_id(camera))
         seg = self._seg.render()  # (H, W, 2): object id, object type

@@ -10,7 +10,7 @@ def _demos(args) -> int:
 
     cfg = DemoConfig(task=args.task, episodes=args.episodes, seed=args.seed, workers=args.workers, out=args.out,
                      success_only=args.success_only, image_size=(args.width, args.height), image_format=args.image_format,
-                     max_ticks=args.max_ticks, range=args.range)
+                     max_ticks=args.max_ticks, range=args.range, render_quality=args.render_quality)
     rows = generate(cfg, progress=not args.quiet)
     ok = sum(r["success"] for r in rows)
     print(f"{len(rows)} episodes in {args.out}/manifest.jsonl, {ok} successful")
@@ -45,6 +45,8 @@ def _export(args) -> int:
 
 
 def register(sub) -> None:
+    from ..render import RENDER_QUALITY
+
     d = sub.add_parser("demos", help="scripted-expert demonstrations: one MCAP per episode + manifest.jsonl")
     d.add_argument("--task", required=True)
     d.add_argument("--episodes", type=int, default=10)
@@ -59,6 +61,8 @@ def register(sub) -> None:
     d.add_argument("--max-ticks", type=int, default=None, help="end each episode after this many ticks (smoke runs)")
     d.add_argument("--range", choices=["short", "mid", "long"], default=None,
                    help="mobile tasks: start-distance range of the navigation part (default: any)")
+    d.add_argument("--render-quality", default="fast", choices=list(RENDER_QUALITY),
+                   help="fast: no shadows; quality: shadows, reflections; draft: fast without anti-aliasing")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(fn=_demos)
 

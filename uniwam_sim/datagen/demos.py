@@ -78,6 +78,7 @@ class DemoConfig:
     image_format: str = "jpeg"  # camera images: "jpeg" (quality 90) or lossless "png"
     max_ticks: int | None = None  # stop episodes early (smoke runs, tests); None: the task's limit
     range: str | None = None  # mobile tasks: start-distance range "short" | "mid" | "long" (None: any)
+    render_quality: str = "fast"  # a uniwam_sim.render.RENDER_QUALITY name ("draft": no anti-aliasing)
 
     def __post_init__(self):
         from ..metrics import RANGES
@@ -92,11 +93,15 @@ class DemoConfig:
             raise ValueError(f"max_ticks must be >= 1 or None, got {self.max_ticks=}")
         if self.range is not None and self.range not in RANGES:
             raise ValueError(f"range must be one of {RANGES} or None, got {self.range!r}")
+        from ..errors import check_name
+        from ..render import RENDER_QUALITY
+
+        check_name("render quality", self.render_quality, RENDER_QUALITY)
 
     def settings(self) -> dict:
         """What a manifest row must match to be reused by a rerun (besides its file and seed)."""
         return {"format": FORMAT, "image_size": list(self.image_size), "image_format": self.image_format,
-                "max_ticks": self.max_ticks, "range": self.range}
+                "max_ticks": self.max_ticks, "range": self.range, "render_quality": self.render_quality}
 
 
 def make_expert(env):
@@ -143,12 +148,13 @@ def _arm_bases(env) -> list[int]:
 
 
 def record_episode(task_id: str, reset_seed: int, path, *, image_size=(384, 320), env=None, options=None,
-                   image_format: str = "jpeg", max_ticks: int | None = None) -> dict:
+                   image_format: str = "jpeg", max_ticks: int | None = None, render_quality: str = "fast") -> dict:
     """Run the expert for one episode and write ``path`` (MCAP). Returns the final info summary.
 
     ``image_format``: codec of every camera image ("jpeg" or lossless "png"; the gripper
     segmentation is always PNG). ``max_ticks``: end the episode after at most this many ticks,
     the last chunk cut short (smoke runs and tests; the summary's ``ticks`` says where it ended).
+    ``render_quality``: a :data:`uniwam_sim.render.RENDER_QUALITY` name, for an env made here.
     """
     from ..mapdata.labels import frame_labels
     from ..registry import _tasks, make
@@ -156,7 +162,8 @@ def record_episode(task_id: str, reset_seed: int, path, *, image_size=(384, 320)
     own = env is None
     if own:
         mobile = _tasks()[task_id]["category"] == "mobile_manipulation"
-        env = make(task_id, image_size=tuple(image_size), privileged=mobile, cameras=())
+        env = make(task_id, image_size=tuple(image_size), privileged=mobile, cameras=(),
+                   render_quality=render_quality)
     roles = camera_roles(env.embodiment, env.streams)
     main_role, nav_role = roles["main"], roles["nav"]
     # The env's own observation renders only the main camera (the experts read no images); the
@@ -201,6 +208,7 @@ def record_episode(task_id: str, reset_seed: int, path, *, image_size=(384, 320)
             "arms": [a.name for a in env.embodiment.arms], "main_role": main_role, "roles": roles, "format": FORMAT,
             "calibration_digest": cal.digest(), "calibration": cal.to_dict(), "control_hz": 1.0 / env.control_dt,
             "image_size": list(image_size), "image_format": image_format, "reset_seed": int(reset_seed),
+            "render_quality": env.render_quality,
             "map": np.asarray(ep.get("map", np.zeros(3))).tolist(), "target": ep.get("target"),
         })
 
@@ -260,10 +268,19 @@ def record_episode(task_id: str, reset_seed: int, path, *, image_size=(384, 320)
     return summary
 
 
+# settings that manifest rows written before the setting existed were recorded with
+_ROW_DEFAULTS = {"render_quality": "fast"}
+
+
+def _same_settings(row: dict, cfg: DemoConfig) -> bool:
+    """The manifest row was recorded with ``cfg.settings()``."""
+    return all(row.get(k, _ROW_DEFAULTS.get(k)) == v for k, v in cfg.settings().items())
+
+
 def _valid(row: dict, out: Path, cfg: DemoConfig) -> bool:
     """The row's episode is current: recorded with ``cfg.settings()`` (format, image size and
-    codec, tick cap, range), file present, sha256 and summary intact."""
-    if any(row.get(k) != v for k, v in cfg.settings().items()):
+    codec, tick cap, range, render quality), file present, sha256 and summary intact."""
+    if not _same_settings(row, cfg):
         return False
     p = out / row["path"]
     if not p.exists() or sha256_file(p) != row["sha256"]:
@@ -297,7 +314,8 @@ def _one(args) -> dict:
     for a in range(attempts):
         rs = episode_seed(cfg.seed, index + a * cfg.episodes)
         summary = record_episode(cfg.task, rs, out / rel, image_size=cfg.image_size, image_format=cfg.image_format,
-                                 max_ticks=cfg.max_ticks, options={"range": cfg.range} if cfg.range else None)
+                                 max_ticks=cfg.max_ticks, options={"range": cfg.range} if cfg.range else None,
+                                 render_quality=cfg.render_quality)
         if summary["success"] or not cfg.success_only:
             break
     if cfg.success_only and not summary["success"]:
