@@ -372,3 +372,16 @@ def test_constructor_and_closed_writer_validation(tmp_path):
     w.close()  # idempotent
     with pytest.raises(ValueError, match="closed"):
         w.json("/a", 0, {})
+
+
+def test_strided_views_are_encoded_as_their_pixels(tmp_path):
+    # renderers hand out flipped or sliced views; the encoder must see their pixels, not the buffer
+    base = noise(3)
+    views = {"flipped": base[::-1], "cropped": base[10:70, 20:100], "mirrored": base[:, ::-1]}
+    path = tmp_path / "views.mcap"
+    with EpisodeWriter(path) as w:
+        for k, v in enumerate(views.values()):
+            w.image("cam", 1_000 + k, v, fmt="png")
+    msgs = read_episode(path)["topics"]["/camera/cam/image"]
+    for (_, m), v in zip(msgs, views.values(), strict=True):
+        np.testing.assert_array_equal(m["image"], v)
