@@ -5,7 +5,8 @@ shadow pass dominates: at 384x320, 4096 shadow maps give ~10 renders/s and no sh
 ``fast`` (the default) turns shadows and reflections off; ``quality`` keeps them; ``draft`` is
 ``fast`` without multisample anti-aliasing (MuJoCo's 4x ``offsamples``), which halves the cost of
 a CPU render again (a 384x320 scene view 14 -> 7 ms on a 2-core AMD EPYC VM) at the price of
-aliased edges. Segmentation ids are the same with or without multisampling.
+aliased edges. Segmentation ids are the same with or without multisampling (checked on Mesa
+llvmpipe for every camera of a map-nav scene, ``tests/test_render.py``).
 The GL backend is chosen by ``MUJOCO_GL`` (``uniwam_sim`` sets ``egl`` unless it is already set).
 """
 
