@@ -83,7 +83,7 @@ def _train(argv: list[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .render import RENDER_QUALITY
+    from .render import RENDER_QUALITY, RENDER_QUALITY_HELP
 
     p = argparse.ArgumentParser(prog="uniwam-sim", description="MuJoCo testbed for UniWAM and MAP navigation")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spread episodes over a Ray cluster (ADDRESS as for ray.init; 'local' starts one)")
     e.add_argument("--out", default="runs/eval")
     e.add_argument("--render-quality", default="fast", choices=list(RENDER_QUALITY),
-                   help="fast: no shadows; quality: shadows, reflections; draft: fast without anti-aliasing")
+                   help=RENDER_QUALITY_HELP)
     e.add_argument("--execute-steps", type=int, default=16, help="waypoints executed per chunk")
     e.add_argument("--videos", type=int, default=1, help="how many episodes get an MP4 of the nav camera")
     e.add_argument("--record", action="store_true", help="write one MCAP per episode under OUT/episodes")

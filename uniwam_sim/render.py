@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import check_name
 
-__all__ = ["RENDER_QUALITY", "RenderQuality", "Renderer"]
+__all__ = ["RENDER_QUALITY", "RENDER_QUALITY_HELP", "RenderQuality", "Renderer"]
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,7 @@ RENDER_QUALITY = {
     "quality": RenderQuality(shadows=True, reflections=True),
     "draft": RenderQuality(shadows=False, reflections=False, multisample=False),
 }
+RENDER_QUALITY_HELP = "fast: no shadows; quality: shadows, reflections; draft: fast without anti-aliasing"
 
 
 def _ensure_headless_backend() -> None:

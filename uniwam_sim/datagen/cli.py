@@ -45,7 +45,7 @@ def _export(args) -> int:
 
 
 def register(sub) -> None:
-    from ..render import RENDER_QUALITY
+    from ..render import RENDER_QUALITY, RENDER_QUALITY_HELP
 
     d = sub.add_parser("demos", help="scripted-expert demonstrations: one MCAP per episode + manifest.jsonl")
     d.add_argument("--task", required=True)
@@ -62,7 +62,7 @@ def register(sub) -> None:
     d.add_argument("--range", choices=["short", "mid", "long"], default=None,
                    help="mobile tasks: start-distance range of the navigation part (default: any)")
     d.add_argument("--render-quality", default="fast", choices=list(RENDER_QUALITY),
-                   help="fast: no shadows; quality: shadows, reflections; draft: fast without anti-aliasing")
+                   help=RENDER_QUALITY_HELP)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(fn=_demos)
 

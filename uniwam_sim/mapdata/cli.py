@@ -64,7 +64,7 @@ def _bench_build(args) -> int:
 
 
 def register(sub) -> None:
-    from ..render import RENDER_QUALITY
+    from ..render import RENDER_QUALITY, RENDER_QUALITY_HELP
     from .feasibility import BACKENDS, DEFAULT_BACKEND
 
     m = sub.add_parser("mapdata", help="generate MAP-Data episodes (S1-S3), resumable and deterministic")
@@ -79,7 +79,8 @@ def register(sub) -> None:
     m.add_argument("--embodiment", default=None, help="default cobot_magic")
     m.add_argument("--image-size", type=_size, default=None, help="WIDTHxHEIGHT (default 384x320)")
     m.add_argument("--cameras", default=None, help="comma-separated roles to record, nav included (default nav)")
-    m.add_argument("--render-quality", default=None, choices=list(RENDER_QUALITY), help="default fast")
+    m.add_argument("--render-quality", default=None, choices=list(RENDER_QUALITY),
+                   help=RENDER_QUALITY_HELP + " (default fast)")
     m.add_argument("--feasibility", default=None, choices=BACKENDS,
                    help=f"batched tracking check backend (default {DEFAULT_BACKEND})")
     m.add_argument("--rooms", type=int, default=None, help="rooms per procedural scene (default: 2-3)")
