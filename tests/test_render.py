@@ -1,6 +1,5 @@
 """Render-quality presets on a real scene: draft drops anti-aliasing only, ids stay exact."""
 
-import mujoco
 import numpy as np
 import pytest
 
