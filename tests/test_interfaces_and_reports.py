@@ -54,6 +54,30 @@ def test_each_interface_reaches_the_stop_rule(interface):
         assert abs(np.angle(np.exp(1j * (rec["final_pose"][2] - start_heading)))) > 0.3  # it really turned
 
 
+class TurnThenStop:
+    """One primitive chunk: turn left, then the stop token in the same chunk."""
+
+    metadata = {"name": "turn-then-stop", "interface": "primitive", "streams": ["nav"]}
+
+    def reset(self):
+        pass
+
+    def infer(self, obs):
+        return {"nav": np.array([2, 0, 1], np.int64)}  # the forward move after STOP never runs
+
+
+def test_a_stop_token_inside_a_primitive_chunk_ends_the_episode_after_its_moves():
+    env = uniwam_sim.make("map-nav", seed=0, nav_interface="primitive")
+    try:
+        rec = run_episode(env, TurnThenStop(), 0, seed=4)
+    finally:
+        env.close()
+    assert rec["stop_reason"] == "stop_token" and rec["chunks"] == 1
+    start, end = np.asarray(rec["trajectory"][0]), np.asarray(rec["final_pose"])
+    assert abs(np.angle(np.exp(1j * (end[2] - start[2])))) > 0.3  # the turn before STOP ran
+    assert np.hypot(*(end[:2] - start[:2])) < 0.1  # the forward move after it did not
+
+
 def test_draw_aux_marks_box_and_map_point():
     frame = np.zeros((320, 384, 3), np.uint8)
     out = draw_aux(frame, {"nav_bbox": np.array([[0.25, 0.25, 0.75, 0.75]]), "nav_map_uv": np.array([[0.5, 0.9]])})

@@ -52,6 +52,18 @@ def test_integrate_velocities_matches_arc():
     np.testing.assert_allclose(poses[-1], expected, atol=1e-9)
 
 
+def test_waypoint_chunks_are_tested_with_the_heading_the_env_executes():
+    H = 10
+    ahead = np.column_stack([np.linspace(0.001, 0.01, H), np.zeros(H)])
+    assert is_near_zero(ahead, "waypoint")  # heading follows the path: 0
+    assert is_near_zero(np.zeros((H, 2)), "waypoint")
+    # 1 cm behind: tiny in position, but its path heading is a half turn the env would run
+    behind = np.column_stack([np.linspace(-0.001, -0.01, H), np.zeros(H)])
+    assert not is_near_zero(behind, "waypoint")
+    with_heading = np.column_stack([behind, np.zeros(H)])  # (H, 3): the given heading counts
+    assert is_near_zero(with_heading, "waypoint")
+
+
 def test_bad_interface_and_shapes():
     with pytest.raises(KeyError, match="Valid"):
         is_near_zero(np.zeros((4, 3)), "posee")
@@ -59,6 +71,8 @@ def test_bad_interface_and_shapes():
         is_near_zero(np.zeros(4), "primitive")
     with pytest.raises(ValueError, match=r"\(H, 3\)"):
         is_near_zero(np.zeros((4, 2)), "pose")
+    with pytest.raises(ValueError, match=r"\(H, 2\) or \(H, 3\)"):
+        is_near_zero(np.zeros((4, 4)), "waypoint")
 
 
 def test_ranges():

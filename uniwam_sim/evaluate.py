@@ -2,7 +2,8 @@
 
 Per episode: reset from a seeded (or recorded) initial configuration, query the policy once per
 chunk, apply the near-zero stop rule (three consecutive near-zero chunks end the episode and the
-third is not executed; primitive interfaces stop at their stop token), and cap the episode at
+third is not executed; primitive interfaces stop at their stop token: a chunk that opens with
+it is not executed, one that holds it later runs its moves before it, then ends), and cap the episode at
 twice the reference trajectory's ticks. The reached pose is scored against the reference MAP.
 
 Episode seeds come from ``SeedSequence([seed, index])``, so results do not depend on the number
@@ -25,6 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import machine, metrics
+from .controllers.base import STOP
 from .errors import UniwamError
 from .fileio import write_text_atomic
 
@@ -80,11 +82,15 @@ def run_episode(env, policy, index: int, seed: int, *, on_tick: Callable | None 
     if on_tick is not None:
         on_tick(env)
     near_zero, chunks, reason = 0, 0, None
+    stop_after = False  # primitive interfaces: this chunk holds a stop token after its first code
     aux_trace = []  # the policy's first-step auxiliary predictions per chunk, when it gives any
     t0 = time.perf_counter()
     infer_s = 0.0
     # Manipulation and mobile manipulation follow the report's real-robot protocol: a near-zero
     # base chunk is not executed and the episode ends on success or at the task's tick cap.
+    # "Near zero" is the MAP-Bench test (80 % of the poses, the last included): the report's
+    # "displacement stays below 0.05 m and 0.05 rad, analogous to the stopping rule" is read as
+    # that rule, so a chunk suppressed here is one that would count toward a MAP-Bench stop.
     # MAP navigation follows the MAP-Bench stop rule.
     manip_task = "manip" in getattr(env, "streams", ("nav",))
     while True:
@@ -108,9 +114,13 @@ def run_episode(env, policy, index: int, seed: int, *, on_tick: Callable | None 
             if chunk is None:
                 raise UniwamError(f"policy {policy.metadata.get('name')!r} returned no 'nav' chunk; keys: {list(action)}")
             if interface == "primitive":
-                if np.asarray(chunk).ravel()[:1].tolist() == [0]:
+                codes = np.asarray(chunk).ravel()
+                if codes.size and codes[0] == STOP:
                     reason = "stop_token"
                     break
+                # a stop token later in the chunk: the env runs the moves before it, then the
+                # episode ends (the policy has predicted its stop)
+                stop_after = bool((codes == STOP).any())
             elif metrics.is_near_zero(chunk, interface, dt=env.control_dt):
                 near_zero += 1
                 if near_zero == 3:
@@ -126,6 +136,9 @@ def run_episode(env, policy, index: int, seed: int, *, on_tick: Callable | None 
         chunks += 1
         if manip_task and info.get("success"):
             reason = "success"
+            break
+        if stop_after:
+            reason = "stop_token"
             break
         if truncated:
             reason = "max_steps"

@@ -14,6 +14,7 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 
 from .errors import check_name
+from .se2 import waypoints_to_poses
 
 __all__ = [
     "POS_TOL_M",
@@ -60,7 +61,9 @@ def is_near_zero(chunk, interface: str = "pose", *, dt: float = 1.0 / 15.0) -> b
 
     ``interface="pose"``: (H, 3) relative poses (dx, dy, dtheta) w.r.t. the chunk-start pose.
     ``interface="velocity"``: (H, 2) body velocities, integrated over ``dt`` [s] per step first.
-    ``interface="waypoint"``: (H, 2) or (H, 3) relative positions (heading 0 if absent).
+    ``interface="waypoint"``: (H, 2) or (H, 3) relative positions; a missing heading follows the
+    path, as the env executes it (:func:`uniwam_sim.se2.waypoints_to_poses`), so a small step
+    backwards counts as the half turn it commands.
     Primitive interfaces stop on their stop token instead and are rejected here.
     """
     check_name("action interface", interface, INTERFACES)
@@ -71,9 +74,10 @@ def is_near_zero(chunk, interface: str = "pose", *, dt: float = 1.0 / 15.0) -> b
     else:
         poses = np.asarray(chunk, dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] not in ((3,) if interface == "pose" else (2, 3)):
-            raise ValueError(f"{interface} chunk must have shape (H, 3); got {poses.shape}")
+            want = "(H, 3)" if interface == "pose" else "(H, 2) or (H, 3)"
+            raise ValueError(f"{interface} chunk must have shape {want}; got {poses.shape}")
         if poses.shape[1] == 2:
-            poses = np.concatenate([poses, np.zeros((len(poses), 1))], axis=1)
+            poses = waypoints_to_poses(poses)
     if len(poses) == 0:
         raise ValueError("empty chunk: H must be >= 1")
     small = (np.hypot(poses[:, 0], poses[:, 1]) <= POS_TOL_M) & (np.abs(poses[:, 2]) <= HEAD_TOL_RAD)

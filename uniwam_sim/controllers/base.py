@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import se2
 from ..embodiments import BaseSpec
+from ..se2 import waypoints_to_poses  # re-exported: the env and the stop rule share it
 
 __all__ = ["BaseController", "PrimitiveSpec", "TrackingGains", "primitives_to_poses", "waypoints_to_poses"]
 
@@ -67,23 +68,6 @@ def _trapezoid(total: float, v: float, a: float, dt: float) -> np.ndarray:
     dec_t = np.clip(t - (t_total - t_acc), 0, t_acc)
     dec = v * dec_t - 0.5 * a * dec_t**2
     return np.minimum(acc + cruise + dec, total)
-
-
-def waypoints_to_poses(waypoints) -> np.ndarray:
-    """(H, 2|3) relative waypoints -> (H, 3) relative poses; missing headings follow the path."""
-    wp = np.asarray(waypoints, dtype=np.float64)
-    if wp.shape[1] == 3:
-        return wp
-    pts = np.vstack([np.zeros((1, 2)), wp])
-    d = np.diff(pts, axis=0)
-    heading = np.arctan2(d[:, 1], d[:, 0])
-    # Where a step is too short to define a direction, keep the previous heading.
-    prev = 0.0
-    for k in range(len(heading)):
-        if np.hypot(*d[k]) < 1e-4:
-            heading[k] = prev
-        prev = heading[k]
-    return np.column_stack([wp, heading])
 
 
 def primitives_to_poses(codes, spec: PrimitiveSpec, dt: float, settle_ticks: int = 8) -> np.ndarray:
