@@ -27,6 +27,7 @@ prediction at the same positions (or left at the normalised mid-point).
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 import torch
@@ -89,6 +90,7 @@ class UniWAMPolicy:
     def reset(self) -> None:
         self._gen = torch.Generator().manual_seed(self.seed)
         self._last: dict[str, np.ndarray] = {}
+        self._warned_prefix: set[int] = set()  # prefix lengths already warned about
 
     def _T_base_cam(self, obs: dict) -> np.ndarray | None:
         """obs["T_base_cam"] (4, 4) when the manip stream predicts base-frame targets."""
@@ -116,6 +118,15 @@ class UniWAMPolicy:
         P = next(iter(lens.values()))
         if not 0 < P < self.cfg.model.horizon:
             raise ValueError(f"prefix length must be in 1..{self.cfg.model.horizon - 1}, got {P}")
+        tc = self.cfg.train
+        trained = (tc.prefix_min, tc.prefix_max) if tc.p_prefix > 0 else None
+        if (trained is None or not trained[0] <= P <= trained[1]) and P not in self._warned_prefix:
+            # allowed (a user may probe it), but the model never saw such a prefix in training
+            self._warned_prefix.add(P)
+            seen = "no prefix (p_prefix = 0)" if trained is None else f"{trained[0]}..{trained[1]}"
+            warnings.warn(f"prefix length {P} is outside what this checkpoint trained with "
+                          f"({seen}); its chunks may not continue the committed motion",
+                          stacklevel=3)
         lay = self.layout
         out = {}
         for s in self.streams:

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -56,6 +57,25 @@ def test_policy_reimposes_committed_prefix(tiny_ckpt, obs):
     np.testing.assert_allclose(out["nav"][:2], pre, atol=1e-5)
     with pytest.raises(ValueError, match="prefix"):
         pol.infer({**obs, "prefix": {"nav": np.zeros((2, 5), np.float32)}})
+
+
+def test_a_prefix_longer_than_training_drew_warns_once(tiny_ckpt, obs):
+    pol = load_policy(tiny_ckpt, streams=["nav"])
+    tc = pol.cfg.train
+    assert tc.p_prefix > 0 and tc.prefix_max + 1 < pol.cfg.model.horizon
+
+    def prefix(P):
+        return {**obs, "prefix": {"nav": np.zeros((P, 3), np.float32)}}
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a trained length stays silent
+        pol.infer(prefix(tc.prefix_max))
+    with pytest.warns(UserWarning, match=rf"prefix length {tc.prefix_max + 1} .*{tc.prefix_min}..{tc.prefix_max}"):
+        out = pol.infer(prefix(tc.prefix_max + 1))
+    np.testing.assert_allclose(out["nav"][: tc.prefix_max + 1], 0.0, atol=1e-5)  # still imposed
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per length
+        pol.infer(prefix(tc.prefix_max + 1))
 
 
 def test_bad_inputs_raise_value_error(tiny_ckpt, obs):
