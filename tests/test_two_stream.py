@@ -25,22 +25,65 @@ def test_two_stream_step_moves_base_and_arms(name):
         target = _offset_target(info["eef_cam"], n_arms, delta=(0.0, 0.02, 0.02))
         H = 24  # 1.6 s
         s = np.linspace(1 / H, 1, H)
-        # Back up 5 cm (a smooth rest-to-rest profile) while the arms hold world-fixed targets,
-        # so the arms must reach forward as the base retreats.
+        # Back up 5 cm (a smooth rest-to-rest profile) while the arms move to a camera-frame
+        # target. The camera is rigid on the robot, so the target rides with the base (as a
+        # real arm controller in its base frame executes it) instead of staying world-fixed.
         nav = np.column_stack([-0.05 * (3 * s**2 - 2 * s**3), np.zeros(H), np.zeros(H)]).astype(np.float32)
-        T_world_cam = env.T_world_main_cam()
+        T_world_cam0 = env.T_world_main_cam()
         obs, _, _, _, info = env.step({"nav": nav, "manip": np.tile(target, (H, 1))})
         moved = se2.relative(start, info["base_pose"])
         assert abs(moved[0] + 0.05) < 0.01 and abs(moved[1]) < 0.005
-        # The target was given in the camera frame at chunk start; it stays fixed in the world.
+        T_world_cam1 = env.T_world_main_cam()
         reached = env.arms.eef_world()
         for i in range(n_arms):
             p_cam = target[10 * i: 10 * i + 3]
-            p_world = T_world_cam[:3, :3] @ p_cam + T_world_cam[:3, 3]
-            assert np.linalg.norm(reached[i][:3, 3] - p_world) < 0.01
+            riding = T_world_cam1[:3, :3] @ p_cam + T_world_cam1[:3, 3]
+            world_fixed = T_world_cam0[:3, :3] @ p_cam + T_world_cam0[:3, 3]
+            assert np.linalg.norm(reached[i][:3, 3] - riding) < 0.01
+            assert np.linalg.norm(reached[i][:3, 3] - world_fixed) > 0.035  # the base moved 5 cm
         assert info["eef_cam"].shape == (2, 10)
     finally:
         env.close()
+
+
+def test_arms_holding_their_camera_pose_ride_along_while_the_base_drives():
+    """A two-stream policy that keeps its arms still (the same camera-frame pose every step)
+    while it drives: the arms stay put on the robot, as with no arm chunk at all."""
+    env = uniwam_sim.make("playground", embodiment="cobot_magic", seed=0, observe_images=False)
+    try:
+        shifts = {}
+        for with_manip in (False, True):
+            _, info = env.reset(seed=3)
+            start = info["base_pose"]
+            T_base_world = np.linalg.inv(env.arms.T_world_base())
+            before = [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
+            nav = np.column_stack([0.02 * np.arange(1, 17), np.zeros(16), np.linspace(0, 0.2, 16)])
+            act = {"nav": nav.astype(np.float32)}
+            if with_manip:
+                act["manip"] = np.tile(info["eef_cam"].reshape(20), (16, 1)).astype(np.float32)
+            _, _, _, _, info = env.step(act)
+            assert np.hypot(*se2.relative(start, info["base_pose"])[:2]) > 0.2
+            T_base_world = np.linalg.inv(env.arms.T_world_base())
+            after = [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
+            shifts[with_manip] = max(np.linalg.norm(a - b) for a, b in zip(after, before, strict=True))
+        assert shifts[False] < 0.005
+        assert shifts[True] < 0.005
+    finally:
+        env.close()
+    # arms_ride_base=False keeps the earlier execution: world-fixed targets trail the base
+    env = uniwam_sim.make("playground", embodiment="cobot_magic", seed=0, observe_images=False, arms_ride_base=False)
+    try:
+        _, info = env.reset(seed=3)
+        T_base_world = np.linalg.inv(env.arms.T_world_base())
+        before = [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
+        env.step({"nav": nav.astype(np.float32), "manip": np.tile(info["eef_cam"].reshape(20), (16, 1)).astype(np.float32)})
+        T_base_world = np.linalg.inv(env.arms.T_world_base())
+        after = [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
+        assert max(np.linalg.norm(a - b) for a, b in zip(after, before, strict=True)) > 0.1
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="arms_ride_base"):
+        uniwam_sim.make("playground", embodiment="cobot_magic", arms_ride_base="yes")
 
 
 @pytest.mark.parametrize("name", ["dual_fr3", "agilex_single_arm"])

@@ -14,7 +14,10 @@ Data contract (one ``step`` executes one action chunk):
   ``{"manip": (H, 20)}``: per arm [xyz (3), rot6d (6), gripper in [0, 1]] x 2, each row a target
   end-effector pose in the main camera's OpenCV frame (x right, y down, z forward) at chunk
   start (``manip_frame="base"``: the robot base frame). Single-arm robots ignore slot 1. Both
-  streams run in the same ticks when both are given. Fixed robots take ``manip`` only.
+  streams run in the same ticks when both are given; the camera is rigid on the robot, so while
+  a nonzero nav chunk drives the base the arm targets ride with it (``arms_ride_base``; False:
+  they stay world-fixed over the chunk, the execution before 2026-12-18). Fixed robots take
+  ``manip`` only.
 - ``info``: ``base_pose`` (world x, y, theta), ``map`` (x, y, theta), ``start_distance`` (m),
   ``range``, ``pos_error_m``, ``head_error_rad``, ``ticks``, ``max_ticks``, ``success`` (None where
   the task defines none) and ``initial_config`` (enough to replay the episode's start exactly);
@@ -84,6 +87,7 @@ class SimEnv(gym.Env):
         manip_frame: str = "camera",
         meshes: bool | str = False,
         observe_images: bool = True,
+        arms_ride_base: bool = True,
     ):
         super().__init__()
         self.task = task
@@ -113,6 +117,9 @@ class SimEnv(gym.Env):
         if not isinstance(observe_images, bool):
             raise ValueError(f"observe_images must be True or False; got {observe_images!r}")
         self.observe_images = observe_images
+        if not isinstance(arms_ride_base, bool):
+            raise ValueError(f"arms_ride_base must be True or False; got {arms_ride_base!r}")
+        self.arms_ride_base = arms_ride_base
         self.controller = BaseController(self.embodiment.base, self.control_dt) if "nav" in self.streams else None
         self.arms = None  # ArmController, built with the scene when the task has the manip stream
         self.tick_hooks: list[Callable[[MobileEnv], None]] = []
@@ -405,6 +412,18 @@ class SimEnv(gym.Env):
         if manip is not None and self.execute_steps is not None:
             manip = manip[: self.execute_steps]
         n = max(len(nav[1]) if nav else 0, len(manip) if manip else 0)
+        # The main camera is rigid on the robot. While this step also drives the base, an arm
+        # chunk's targets ride with it (kept in the base frame of the chunk start), as a real
+        # arm controller working in its base frame executes camera-frame targets; world-fixed
+        # targets would trail the moving base by up to a chunk's travel. With the base parked
+        # (no nav chunk, or an all-zero one) they stay the world poses they name at chunk start.
+        ride = (self.arms_ride_base and manip is not None and self.arms is not None and "nav" in chunks
+                and bool(np.any(chunks["nav"] != 0)))
+        if ride:
+            from .geometry import invert
+
+            T_base_world = invert(self.arms.T_world_base())
+            manip = [([T_base_world @ T for T in targets], grips) for targets, grips in manip]
         hold_in_base = None
         if manip is None and self.arms is not None:
             # No arm chunk: the arms keep their pose relative to the base while it drives
@@ -430,6 +449,9 @@ class SimEnv(gym.Env):
                     self.controller.track(self.base_pose, nav[1][-1][1], nav[1][-1][1])  # hold the end pose
             if manip is not None:
                 targets, grips = manip[min(k, len(manip) - 1)]
+                if ride:  # base-frame targets -> the world, at the base pose of this tick
+                    T_world_base = self.arms.T_world_base()
+                    targets = [T_world_base @ T for T in targets]
                 self.arms.set_world_targets(targets, grips)
             elif hold_in_base is not None:
                 T_world_base = self.arms.T_world_base()

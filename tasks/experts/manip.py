@@ -437,8 +437,9 @@ class MobileManipExpert:
             self._still = self._still + 1 if small and speed < 0.02 else 0
             if self._still < 2 and env.ticks < env.episode["nav_tick_budget"]:
                 # No arm chunk while driving: the env then holds the arms' pose relative to the
-                # base, so they ride along (a camera-frame chunk is world-fixed over the chunk
-                # and would trail the moving base: 3-33 cm of arm motion in the base frame).
+                # base, so they ride along (as an arm chunk now does too; with
+                # arms_ride_base=False a camera-frame chunk is world-fixed over the chunk and
+                # trails the moving base by 3-33 cm). Kept so the demos stay as recorded.
                 return {"nav": chunk[: self.horizon]}
             self.phase = "manip"
             env.task.mark_base_stopped(env)
