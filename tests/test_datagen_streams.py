@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from uniwam_sim.cli import main
+from uniwam_sim.datagen.demos import FORMAT
 
 TASK, SEED, TICKS, W, H = "mm-sort-cubes", 1, 112, 64, 48
 
@@ -44,7 +45,7 @@ def test_mobile_demo_records_every_camera_and_the_expert_phase(mm):
 
     tp = read_episode(mm.mcap)["topics"]
     meta = tp["/episode"][0][1]
-    assert meta["format"] == 2 and meta["roles"] == {"main": "manip", "wrists": ["wrist_left", "wrist_right"], "nav": "nav"}
+    assert meta["format"] == FORMAT and meta["roles"] == {"main": "manip", "wrists": ["wrist_left", "wrist_right"], "nav": "nav"}
     ticks = [m for _, m in tp["/tick"]]
     assert len(ticks) == TICKS + 1 and mm.row["ticks"] == TICKS
     for role in ("manip", "wrist_left", "wrist_right", "nav"):
@@ -178,7 +179,7 @@ def test_old_format_rows_are_recorded_again_and_stale_labels_refused(mm, tmp_pat
     assert _demos(data, "--image-format", "png") == 0  # same arguments: the episode is recorded again
     row = json.loads(mf.read_text().splitlines()[0])
     # Recorded again, byte for byte the same (the episode is deterministic).
-    assert mcap.stat().st_mtime_ns != mtime and row["format"] == 2 and row["sha256"] == mm.row["sha256"]
+    assert mcap.stat().st_mtime_ns != mtime and row["format"] == FORMAT and row["sha256"] == mm.row["sha256"]
     assert not mcap.with_suffix(".labels.npz").exists()  # labels of the earlier recording are gone
     assert main(["export", "npz", "--data", str(data), "--out", str(tmp_path / "npz")]) == 2
     assert main(["label-eef", "--data", str(data), "--quiet"]) == 0

@@ -104,6 +104,20 @@ def test_export_npz_contract(demo_dir, tmp_path):
         assert np.abs(ep["frames"][t].astype(int) - main_only).mean() > 1  # the wrist panel is there
 
 
+def test_exported_gripper_target_is_the_command_not_the_measured_opening(demo_dir, tmp_path):
+    from uniwam_sim.datagen.export import Recording, episode_arrays
+
+    assert main(["label-eef", "--data", str(demo_dir), "--quiet"]) == 0
+    rec = Recording(demo_dir / "episodes" / "single-tray_0_00000.mcap")
+    ep = episode_arrays(rec, compose=False)
+    cmd = np.array([t["gripper_cmd"][0] for t in rec.ticks])
+    measured = np.array([t["eef_cam"][0][9] for t in rec.ticks])
+    np.testing.assert_array_equal(ep["eef"][:, 9], cmd.astype(np.float32))
+    # while the tray is held the command is closed (0) but the fingers stop on it
+    holding = (cmd < 0.05) & (measured > 0.2)
+    assert holding.sum() > 10, (cmd.min(), measured.max())
+
+
 def test_episode_is_deterministic(tmp_path):
     from uniwam_sim.datagen.demos import record_episode
     from uniwam_sim.fileio import sha256_file as sha256

@@ -457,6 +457,13 @@ class ArmController:
         return np.array([np.clip(-(b0 + b1 * L[g]) / gain, 0.0, 1.0)
                          for g, (gain, b0, b1) in zip(self._scene_grip, self._grip_eq, strict=True)])
 
+    def gripper_command(self) -> np.ndarray:
+        """(n_arms,) commanded gripper opening in [0, 1], the position target of the last tick.
+
+        It differs from :meth:`gripper_state` while an object is held: the fingers stop on the
+        object (state ~0.3-0.4) while the command stays 0, and that gap is the grip force."""
+        return np.asarray(self._gripper, dtype=float).copy()
+
     def eef_pose_cam(self, T_world_cam=None) -> np.ndarray:
         """(2, 10) EEF poses in the action representation and frame; absent arm zeros."""
         T_f_w = geo.invert(self._frame_T_world(T_world_cam))

@@ -6,7 +6,7 @@ whose sha256 matches the manifest row and whose row was recorded with the same s
 (:meth:`DemoConfig.settings`: format, image size and codec, tick cap, range); anything else is
 redone (resumable).
 
-MCAP layout ``FORMAT`` 2. Every tick (one frame) carries one image per recorded camera role, all
+MCAP layout ``FORMAT`` 3. Every tick (one frame) carries one image per recorded camera role, all
 at the episode's ``image_size`` and in the same codec (JPEG, quality 90, unless ``image_format``
 says otherwise) on ``/camera/<role>/image``:
 
@@ -21,7 +21,9 @@ Other topics:
 - ``/episode`` (once): task, embodiment, instruction(s), ``initial_config``, streams, arm names,
   ``roles`` ({"main", "wrists", "nav"}), ``format``, calibration digest, control rate;
 - ``/tick`` (every tick): ``t`` tick, ``base_pose`` (3,), ``state`` (S,), ``eef_cam`` (2, 10) (EEF
-  pose-10 in the main camera frame), ``T_base_flange`` / ``T_base_eef`` per arm (4, 4) in the arm's
+  pose-10 in the main camera frame; its gripper is the measured opening), ``gripper_cmd`` (n_arms,)
+  (the commanded opening: the gripper target the export trains on), ``T_base_flange`` /
+  ``T_base_eef`` per arm (4, 4) in the arm's
   base frame, ``T_ref_cam`` (4, 4) main-camera extrinsic, ``phase`` (the expert's phase: "nav"
   while a mobile expert drives, then "manip"); with the nav stream also ``nav``: the labels of
   :func:`uniwam_sim.mapdata.labels.frame_labels` in the nav camera (``map_uv`` normalised,
@@ -61,7 +63,7 @@ from ..recording import EpisodeWriter, read_episode
 __all__ = ["FORMAT", "WRIST_ROLES", "DemoConfig", "camera_roles", "episode_seed", "generate", "gripper_geoms",
            "make_expert", "record_episode"]
 
-FORMAT = 2  # MCAP layout version (see the module docstring)
+FORMAT = 3  # MCAP layout version (see the module docstring); 3 added /tick gripper_cmd
 WRIST_ROLES = ("wrist_left", "wrist_right", "wrist")  # the panel order of uniwam_policy.data.obs_canvas
 
 
@@ -230,6 +232,7 @@ def record_episode(task_id: str, reset_seed: int, path, *, image_size=(384, 320)
             msg = {
                 "t": env_.ticks, "base_pose": env_.base_pose.tolist(), "state": env_._state().tolist(),
                 "eef_cam": env_.arms.eef_pose_cam(env_.T_world_main_cam()).tolist(), "arms": arms,
+                "gripper_cmd": env_.arms.gripper_command().tolist(),
                 "T_ref_cam": T_ref_cam.tolist(), "phase": phase["v"],
             }
             if nav_role:

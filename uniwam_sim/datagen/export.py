@@ -73,10 +73,10 @@ class Recording:
         tp = read_episode(self.path, decode_images=False)["topics"]
         self.meta = tp["/episode"][0][1]
         fmt = self.meta.get("format", 1)
-        if fmt != FORMAT:
+        if fmt not in (2, FORMAT):  # format 2 lacks gripper_cmd: exported with the measured opening
             raise ExportError(f"{self.path.name} was recorded in demo format {fmt} (format 1: main camera only, no "
-                              f"wrist or nav cameras); this exporter reads format {FORMAT}. Rerun `uniwam-sim demos` "
-                              f"with the same arguments (it re-records such episodes) and `label-eef`, then export.")
+                              f"wrist or nav cameras); this exporter reads formats 2 and {FORMAT}. Rerun `uniwam-sim "
+                              f"demos` with the same arguments (it re-records such episodes) and `label-eef`, then export.")
         self.ticks = [m for _, m in tp["/tick"]]
         self.roles = self.meta["roles"]
         self._images = {t.split("/")[2]: [m for _, m in ms] for t, ms in tp.items()
@@ -147,6 +147,14 @@ def episode_arrays(path, canvas_hw: tuple[int, int] | None = None, *, sha256: st
     state = np.array([t["state"] for t in ticks], np.float32)
     base = np.array([t["base_pose"] for t in ticks], np.float32)
     A = len(meta["arms"])
+    if all("gripper_cmd" in t for t in ticks):
+        # The gripper target is the commanded opening, not the measured one (eef_cam's): on an
+        # object the fingers stop at ~0.35 while the command stays 0, and a policy that learned
+        # the measured value would command no grip force. Recordings older than the field keep
+        # the measured opening.
+        cmd = np.array([t["gripper_cmd"] for t in ticks], np.float32)  # (T, A)
+        for i in range(A):
+            eef[:, 10 * i + 9] = cmd[:, i]
     eef_base = np.array([[np.asarray(a["T_base_eef"])[:3, 3] for a in t["arms"]] for t in ticks])  # (T, A, 3)
     grip = eef.reshape(T, 2, 10)[:, :A, 9]
     mobile = "nav" in meta["streams"]
