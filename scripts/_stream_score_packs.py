@@ -66,8 +66,7 @@ def score(packs: Path, root: Path, tasks: list[str]) -> None:
         policy = name if name in REFS else str(root / "ckpt" / name)
         t0 = time.time()
         res = evaluate(EvalConfig(task=task, embodiment=task_info(task)["embodiment"], policy=policy,
-                                  episodes=n, seed=0, workers=workers, device=device, video_episodes=(),
-                                  env_kwargs={"arms_ride_base": False}),  # as the committed cells (_stream_study.py)
+                                  episodes=n, seed=0, workers=workers, device=device, video_episodes=()),
                        out, progress=False)
         s = res["summary"]
         print(f"{name} {task}: {time.time() - t0:.0f} s, E_pos {s['E_pos_cm']['overall']:.1f} cm, "

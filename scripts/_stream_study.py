@@ -65,10 +65,7 @@ def study(names: list[str]) -> Study:
         steps=int(env.get("STEPS", "1500")), tasks=eval_tasks, episodes=int(env.get("EPT", "25")), seed=0,
         device=env.get("DEVICE", "cuda"), max_minutes=float(env.get("TRAIN_MIN", "6")),
         train_args=("--tokenizer-from", env.get("TOK", "checkpoints/uniwam-small-mapnav")),
-        eval_workers=int(env.get("EVAL_WORKERS", "3")), setting="one-session",
-        # the committed rows were scored before arm targets rode with the driving base
-        # (uniwam_sim.env, 2026-12-18); the rows still owed are scored the same way
-        env_kwargs={"arms_ride_base": False})
+        eval_workers=int(env.get("EVAL_WORKERS", "3")), setting="one-session")
 
 
 def main(argv: list[str]) -> int:

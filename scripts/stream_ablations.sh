@@ -21,7 +21,7 @@ set -uo pipefail
 OUT=${OUT:-/tmp/stream_out}; mkdir -p "$OUT"
 source scripts/device_env.sh || exit 1
 export WORK=${WORK:-/tmp/stream} OUT; mkdir -p "$WORK"
-export ARMS=${ARMS:-"a_unified b_separate c_concat d_mixed_joint d_mixed_independent eef_base"}
+export ARMS=${ARMS:-"a_unified b_separate c_concat d_mixed_joint d_mixed_independent eef_base base_seed1"}
 export TASKS=${TASKS:-"mm-storage-box mm-sort-cubes mm-clear-cups mm-pour"}
 export STEPS=${STEPS:-1500} TRAIN_MIN=${TRAIN_MIN:-6.0} DEVICE=${DEVICE:-cuda}
 export EPT=${EPT:-25} EVAL_WORKERS=${EVAL_WORKERS:-3} TOK=${TOK:-checkpoints/uniwam-small-mapnav}

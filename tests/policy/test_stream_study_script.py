@@ -23,7 +23,6 @@ def test_eval_tasks_narrow_scoring_not_training_data(script, tmp_path, monkeypat
     monkeypatch.delenv("EVAL_TASKS", raising=False)
     full = script.study(["eef_base", "base_seed1"])
     assert full.tasks == tuple(ex.MM_TASKS) and len(full.data) == len(ex.MM_TASKS)
-    assert full.env_kwargs == {"arms_ride_base": False}  # scored as the committed rows were
 
     monkeypatch.setenv("EVAL_TASKS", "mm-storage-box")
     sub = script.study(["eef_base", "base_seed1"])
