@@ -75,3 +75,38 @@ def test_quality_codes():
     q = v["quality"]
     assert q[0, 0] == 0 and q[1, 0] == 2 and (q[2:10, 0] == 1).all() and (q[10:, 0] == 2).all()
     assert (q[:, 1] == 0).all()
+
+
+def test_dino_scorer_scores_patches_and_skips_points_behind_the_camera(tmp_path):
+    """A TorchScript stand-in for the DINOv2 backbone (fixed tokens: the patch at row 4, column
+    8 matches the positive prototype). A point projected behind the camera (NaN) gets no score
+    instead of crashing the labeller."""
+    torch = pytest.importorskip("torch")
+    from uniwam_sim.datagen.labels import DinoPrototypeScorer
+
+    D = 8
+    tok = torch.zeros(1, 256, D)
+    tok[..., 1] = 1.0  # every patch: background
+    tok[0, 4 * 16 + 8] = torch.eye(D)[0]  # one patch: the gripper
+
+    class Backbone(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.register_buffer("tok", tok)
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.tok.expand(x.shape[0], -1, -1)
+
+    torch.jit.script(Backbone()).save(str(tmp_path / "dino.pt"))
+    np.savez(tmp_path / "proto.npz", pos=np.eye(D)[:1], neg=np.eye(D)[1:2])
+    scorer = DinoPrototypeScorer(str(tmp_path / "dino.pt"), str(tmp_path / "proto.npz"))
+    H, W = 64, 96
+    episode = {"frames": np.zeros((2, H, W, 3), np.uint8)}
+    uv = np.array([[[8.5 * W / 16, 4.5 * H / 16], [np.nan, np.nan]],
+                   [[0.5 * W / 16, 0.5 * H / 16], [1.0, 1.0]]])  # (T, points, 2)
+    out = scorer(episode, uv, np.array([0, 1]))
+    assert out[0, 0] == pytest.approx(1.0)  # on the gripper patch: cos 1 to pos, 0 to neg
+    assert np.isnan(out[0, 1])  # behind the camera
+    assert out[1, 0] == pytest.approx(-1.0) and out[1, 1] == pytest.approx(-1.0)  # background
+    with pytest.raises(LabelError, match="does not exist"):
+        DinoPrototypeScorer(str(tmp_path / "missing.pt"), str(tmp_path / "proto.npz"))

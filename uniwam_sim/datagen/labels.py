@@ -165,6 +165,8 @@ class DinoPrototypeScorer:
                 tok = torch.nn.functional.normalize(self.model(x)[0], dim=-1)  # (256, D)
                 for i in range(uv.shape[1]):
                     u, v = uv[t, i]
+                    if not (np.isfinite(u) and np.isfinite(v)):  # behind the camera: no score
+                        continue
                     c, r = int(np.clip(u / W * 16, 0, 15)), int(np.clip(v / H * 16, 0, 15))
                     f = tok[r * 16 + c]
                     out[k, i] = float((self.pos @ f).max() - (self.neg @ f).max())
