@@ -91,3 +91,19 @@ def test_public_names_resolve():
 
     for name in md.__all__:
         assert callable(getattr(md, name)), name
+
+
+def test_bench_rows_name_the_instruction_the_episode_was_recorded_with(tmp_path):
+    rows = _manifest(tmp_path, n_per_target=12)
+    for k, r in enumerate(rows):
+        if r["scene"] == "sc1":  # sc0 rows stand for older manifests without the field
+            r["instruction_index"] = k % 5
+    (tmp_path / "manifest.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    build_bench(tmp_path, tmp_path / "bench", BenchConfig(seed=3, eval_fraction=0.3, bench_targets=6))
+    recorded = {r["id"]: r.get("instruction_index") for r in rows}
+    out = [json.loads(x) for n in ("train.jsonl", "eval.jsonl") for x in (tmp_path / "bench" / n).read_text().splitlines()]
+    assert {r["scene"] for r in out} == {"sc0", "sc1"}
+    for r in out:
+        if recorded[r["id"]] is not None:
+            assert r["instruction_index"] == recorded[r["id"]]
+        assert r["instruction"] == f"instruction {r['instruction_index']} for {r['target']}"

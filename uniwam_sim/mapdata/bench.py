@@ -130,8 +130,11 @@ def build_bench(data_dir, out_dir, cfg: BenchConfig = BenchConfig()) -> dict:
         n_eval += sizes[c]
 
     def bench_row(r):
-        k = int(np.random.default_rng(np.random.SeedSequence([cfg.seed, zlib.crc32(r["id"].encode())]))
-                .integers(len(r["instructions"])))
+        if "instruction_index" in r:  # the instruction the episode was recorded (and trains) with
+            k = int(r["instruction_index"])
+        else:  # rows from generators that did not record it: a seeded pick per episode id
+            k = int(np.random.default_rng(np.random.SeedSequence([cfg.seed, zlib.crc32(r["id"].encode())]))
+                    .integers(len(r["instructions"])))
         dist = float(np.hypot(r["initial_pose"][0] - r["map"][0], r["initial_pose"][1] - r["map"][1]))
         return {"id": r["id"], "episode": r["path"], "scene": r["scene"], "target": r["target"],
                 "category": r["category"], "cluster": cluster_of[r["id"]], "pose": r["initial_pose"], "map": r["map"],
