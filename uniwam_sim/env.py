@@ -412,26 +412,24 @@ class SimEnv(gym.Env):
         if manip is not None and self.execute_steps is not None:
             manip = manip[: self.execute_steps]
         n = max(len(nav[1]) if nav else 0, len(manip) if manip else 0)
-        # The main camera is rigid on the robot. While this step also drives the base, an arm
-        # chunk's targets ride with it (kept in the base frame of the chunk start), as a real
-        # arm controller working in its base frame executes camera-frame targets; world-fixed
-        # targets would trail the moving base by up to a chunk's travel. With the base parked
-        # (no nav chunk, or an all-zero one) they stay the world poses they name at chunk start.
-        ride = (self.arms_ride_base and manip is not None and self.arms is not None and "nav" in chunks
-                and bool(np.any(chunks["nav"] != 0)))
-        if ride:
-            from .geometry import invert
+        # Per-tick arm targets: world poses, or (in_base) poses in the base frame of the chunk
+        # start, put back in the world at every tick's base pose so that they ride with a moving
+        # base. The main camera is rigid on the robot, so a camera-frame arm chunk rides while a
+        # nonzero nav chunk drives the base in the same step, as a real arm controller working in
+        # its base frame executes it (world-fixed targets would trail the base by up to a chunk's
+        # travel); with the base parked (no nav chunk, or an all-zero one) its targets stay the
+        # world poses they name at chunk start. No arm chunk: the arms hold their pose on the base.
+        arm_rows, in_base = manip, False
+        if self.arms is not None:
+            if manip is None:
+                arm_rows, in_base = [(self.arms.eef_world(), None)], True
+            elif self.arms_ride_base and "nav" in chunks and bool(np.any(chunks["nav"] != 0)):
+                in_base = True
+            if in_base:
+                from .geometry import invert
 
-            T_base_world = invert(self.arms.T_world_base())
-            manip = [([T_base_world @ T for T in targets], grips) for targets, grips in manip]
-        hold_in_base = None
-        if manip is None and self.arms is not None:
-            # No arm chunk: the arms keep their pose relative to the base while it drives
-            # (world-fixed targets would drag them behind the robot).
-            from .geometry import invert
-
-            T_base_world = invert(self.arms.T_world_base())
-            hold_in_base = [T_base_world @ T for T in self.arms.eef_world()]
+                T_base_world = invert(self.arms.T_world_base())
+                arm_rows = [([T_base_world @ T for T in targets], grips) for targets, grips in arm_rows]
         truncated = False
         for k in range(n):
             if self.ticks >= self.max_ticks:
@@ -447,15 +445,12 @@ class SimEnv(gym.Env):
                     self.controller.stop()
                 else:
                     self.controller.track(self.base_pose, nav[1][-1][1], nav[1][-1][1])  # hold the end pose
-            if manip is not None:
-                targets, grips = manip[min(k, len(manip) - 1)]
-                if ride:  # base-frame targets -> the world, at the base pose of this tick
+            if arm_rows is not None:
+                targets, grips = arm_rows[min(k, len(arm_rows) - 1)]
+                if in_base:
                     T_world_base = self.arms.T_world_base()
                     targets = [T_world_base @ T for T in targets]
-                self.arms.set_world_targets(targets, grips)
-            elif hold_in_base is not None:
-                T_world_base = self.arms.T_world_base()
-                self.arms.set_world_targets([T_world_base @ T for T in hold_in_base])
+                self.arms.set_world_targets(targets, grips)  # grips None: the gripper keeps its command
             self._tick()
         truncated = truncated or self.ticks >= self.max_ticks
         info = self._info()
