@@ -46,6 +46,16 @@ def test_two_stream_step_moves_base_and_arms(name):
         env.close()
 
 
+def _eef_in_base(env) -> list[np.ndarray]:
+    """Each arm's measured EEF position (3,) in the robot base frame."""
+    T_base_world = np.linalg.inv(env.arms.T_world_base())
+    return [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
+
+
+def _max_shift(after, before) -> float:
+    return max(np.linalg.norm(a - b) for a, b in zip(after, before, strict=True))
+
+
 def test_arms_holding_their_camera_pose_ride_along_while_the_base_drives():
     """A two-stream policy that keeps its arms still (the same camera-frame pose every step)
     while it drives: the arms stay put on the robot, as with no arm chunk at all."""
@@ -55,17 +65,14 @@ def test_arms_holding_their_camera_pose_ride_along_while_the_base_drives():
         for with_manip in (False, True):
             _, info = env.reset(seed=3)
             start = info["base_pose"]
-            T_base_world = np.linalg.inv(env.arms.T_world_base())
-            before = [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
+            before = _eef_in_base(env)
             nav = np.column_stack([0.02 * np.arange(1, 17), np.zeros(16), np.linspace(0, 0.2, 16)])
             act = {"nav": nav.astype(np.float32)}
             if with_manip:
                 act["manip"] = np.tile(info["eef_cam"].reshape(20), (16, 1)).astype(np.float32)
             _, _, _, _, info = env.step(act)
             assert np.hypot(*se2.relative(start, info["base_pose"])[:2]) > 0.2
-            T_base_world = np.linalg.inv(env.arms.T_world_base())
-            after = [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
-            shifts[with_manip] = max(np.linalg.norm(a - b) for a, b in zip(after, before, strict=True))
+            shifts[with_manip] = _max_shift(_eef_in_base(env), before)
         assert shifts[False] < 0.005
         assert shifts[True] < 0.005
     finally:
@@ -74,12 +81,9 @@ def test_arms_holding_their_camera_pose_ride_along_while_the_base_drives():
     env = uniwam_sim.make("playground", embodiment="cobot_magic", seed=0, observe_images=False, arms_ride_base=False)
     try:
         _, info = env.reset(seed=3)
-        T_base_world = np.linalg.inv(env.arms.T_world_base())
-        before = [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
+        before = _eef_in_base(env)
         env.step({"nav": nav.astype(np.float32), "manip": np.tile(info["eef_cam"].reshape(20), (16, 1)).astype(np.float32)})
-        T_base_world = np.linalg.inv(env.arms.T_world_base())
-        after = [(T_base_world @ T)[:3, 3] for T in env.arms.eef_world()]
-        assert max(np.linalg.norm(a - b) for a, b in zip(after, before, strict=True)) > 0.1
+        assert _max_shift(_eef_in_base(env), before) > 0.1
     finally:
         env.close()
     with pytest.raises(ValueError, match="arms_ride_base"):
