@@ -4,7 +4,8 @@ and assemble the study's table from per-(arm, task) evaluation directories.
     python scripts/_stream_score_packs.py eval PACKS ROOT [TASKS]   # resumable; ROOT/<arm>/<task>/
     python scripts/_stream_score_packs.py table ROOT OUT            # OUT/results.{json,md}
 
-``eval`` unpacks each ``PACKS/<arm>.tar.xz`` (bf16 weights) under ``ROOT/ckpt/<arm>``, then
+``eval`` unpacks each ``PACKS/<arm>.tar.xz`` (bf16 weights; or its parts ``<arm>.tar.xz.p0``,
+``.p1``, ... where the pack was split to come back from the device) under ``ROOT/ckpt/<arm>``, then
 scores the stand-still and scripted-expert rows and every arm on each task (comma list; default
 the four ``mm-*`` tasks), EPT episodes per task (default 25), seed 0, EVAL_WORKERS processes
 (default 2), on DEVICE (default cpu). A cell already holding ``results.json`` -- scored here or
@@ -20,13 +21,14 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 import tarfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _stream_study import ARMS  # noqa: E402  (arm name -> label, variants)
+from _stream_study import ARMS, join_parts  # noqa: E402  (arm name -> label, variants)
 from uniwam_policy.experiments import MM_TASKS, task_info  # noqa: E402
 
 BASE = "d_mixed_independent"
@@ -35,18 +37,24 @@ REFS = {"zero": "stand still (zero)", "expert": "scripted expert"}
 
 def _unpack(packs: Path, root: Path) -> list[str]:
     names = []
-    for tar_path in sorted(packs.glob("*.tar.xz")):
-        name = tar_path.name[: -len(".tar.xz")]
+    whole = {p.name[: -len(".tar.xz")] for p in packs.glob("*.tar.xz")}
+    split = {p.name[: -len(".tar.xz.p0")] for p in packs.glob("*.tar.xz.p0")}  # split_file's parts
+    for name in sorted(whole | split):
         if name not in ARMS:
-            raise SystemExit(f"unknown arm pack {tar_path.name!r}; valid: {', '.join(ARMS)}")
+            raise SystemExit(f"unknown arm pack {name!r}.tar.xz; valid: {', '.join(ARMS)}")
         dst = root / "ckpt" / name
         if not (dst / "train_state.json").is_file():
-            dst.mkdir(parents=True, exist_ok=True)
+            tar_path = join_parts(packs / f"{name}.tar.xz", root / "ckpt" / f"{name}.tar.xz")
+            tmp = dst.with_name(name + ".unpacking")
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir(parents=True)
             with tarfile.open(tar_path) as tar:
                 for m in tar.getmembers():
                     if m.isfile():  # flatten the run-dir folder of the pack
                         m.name = Path(m.name).name
-                        tar.extract(m, dst, filter="data")
+                        tar.extract(m, tmp, filter="data")
+            shutil.rmtree(dst, ignore_errors=True)  # a folder without train_state.json is no checkpoint
+            os.replace(tmp, dst)  # whole or not at all
         names.append(name)
     return names
 

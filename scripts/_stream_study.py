@@ -5,7 +5,8 @@ Study, built the same way in every process so that all of them share one cache.
     python scripts/_stream_study.py eval ARM|ref   # score one arm (or the stand-still + expert rows)
     python scripts/_stream_study.py table          # assemble every row from the cache
     python scripts/_stream_study.py pack DEST      # each trained arm of ARMS as DEST/<arm>.tar.xz
-                                                   # (bf16 weights, no optimizer: to score elsewhere)
+                                                   # (bf16 weights, no optimizer: to score elsewhere;
+                                                   # one over 15 MiB as <arm>.tar.xz.p0, .p1, ...)
     python scripts/_stream_study.py cells DEST     # each arm's scored cells as DEST/<arm>/<task>/results.json
                                                    # (the layout scripts/_stream_score_packs.py reads)
 
@@ -107,8 +108,50 @@ def _pack(names: list[str], out: Path, dest: Path) -> int:
             with tarfile.open(dest / f"{n}.tar.xz.tmp", "w:xz") as tar:
                 tar.add(os.path.join(tmp, n), arcname=Path(run_dir).name)
         os.replace(dest / f"{n}.tar.xz.tmp", dest / f"{n}.tar.xz")
-        print(n, Path(run_dir).name, info, (dest / f"{n}.tar.xz").stat().st_size, "bytes packed")
+        size = (dest / f"{n}.tar.xz").stat().st_size
+        parts = split_file(dest / f"{n}.tar.xz")
+        print(n, Path(run_dir).name, info, size, "bytes packed in", len(parts), "file(s)")
     return 0
+
+
+# The device hands back files of at most 16 MiB; (b) has two action DiTs and packs to ~19 MB.
+PART_BYTES = 15 * 2**20
+
+
+def split_file(path: Path, part_bytes: int = PART_BYTES) -> list[Path]:
+    """Leave ``path`` whole if it fits in ``part_bytes``, else replace it by ``path.p0``,
+    ``path.p1``, ... of at most ``part_bytes`` each (joined again by :func:`join_parts`)."""
+    if path.stat().st_size <= part_bytes:
+        return [path]
+    parts = []
+    with open(path, "rb") as f:
+        while chunk := f.read(part_bytes):
+            part = path.with_name(f"{path.name}.p{len(parts)}")
+            part.with_name(part.name + ".tmp").write_bytes(chunk)
+            os.replace(part.with_name(part.name + ".tmp"), part)
+            parts.append(part)
+    path.unlink()
+    return parts
+
+
+def join_parts(path: Path, out: Path) -> Path:
+    """``path`` itself if it exists, else ``path.p0``, ``path.p1``, ... joined into ``out`` (the
+    parts may lie in a read-only folder). Raises FileNotFoundError naming the first part missing."""
+    if path.is_file():
+        return path
+    parts = sorted(path.parent.glob(path.name + ".p*"), key=lambda p: int(p.name.rsplit(".p", 1)[1]))
+    if not parts:
+        raise FileNotFoundError(f"neither {path} nor {path}.p0 exists")
+    for i, p in enumerate(parts):
+        if p.name != f"{path.name}.p{i}":
+            raise FileNotFoundError(f"{path}.p{i} is missing (have {', '.join(q.name for q in parts)})")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    with open(tmp, "wb") as f:
+        for p in parts:
+            f.write(p.read_bytes())
+    os.replace(tmp, out)
+    return out
 
 
 def _cells(names: list[str], out: Path, dest: Path) -> int:

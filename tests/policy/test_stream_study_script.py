@@ -1,6 +1,7 @@
 """scripts/_stream_study.py builds one Study in every process: EVAL_TASKS narrows what an `eval`
 scores without changing the training data, so a subset is scored from the same trained runs."""
 
+import numpy as np
 import pytest
 from _scripts import load_repo_script
 from uniwam_policy import experiments as ex
@@ -47,3 +48,50 @@ def test_seed_arm_trains_apart_from_base(script, tmp_path, monkeypatch):
     assert base_key != seed1_key
     with pytest.raises(SystemExit, match="unknown arm"):
         script.study(["no_such_arm"])
+
+
+def test_pack_split_and_join_round_trip(script, tmp_path):
+    data = bytes(range(256)) * 41  # 10,496 bytes
+    whole = tmp_path / "b_separate.tar.xz"
+    whole.write_bytes(data)
+    parts = script.split_file(whole, part_bytes=4096)
+    assert [p.name for p in parts] == [f"b_separate.tar.xz.p{i}" for i in range(3)]
+    assert not whole.exists() and all(p.stat().st_size <= 4096 for p in parts)
+    joined = script.join_parts(whole, tmp_path / "out" / "b_separate.tar.xz")
+    assert joined.read_bytes() == data and joined.parent.name == "out"
+
+    small = tmp_path / "a_unified.tar.xz"
+    small.write_bytes(b"x" * 100)
+    assert script.split_file(small, part_bytes=4096) == [small] and small.is_file()
+    assert script.join_parts(small, tmp_path / "unused") == small
+
+    parts[1].unlink()
+    with pytest.raises(FileNotFoundError, match=r"b_separate\.tar\.xz\.p1 is missing"):
+        script.join_parts(whole, tmp_path / "again.tar.xz")
+    with pytest.raises(FileNotFoundError, match="neither"):
+        script.join_parts(tmp_path / "c_concat.tar.xz", tmp_path / "x")
+
+
+def test_score_packs_unpacks_a_split_pack(tmp_path):
+    import tarfile
+
+    packs_mod = load_repo_script("scripts/_stream_score_packs.py")
+    run = tmp_path / "src" / "small-abc"
+    run.mkdir(parents=True)
+    (run / "train_state.json").write_text('{"step": 3}')
+    (run / "model.safetensors").write_bytes(np.random.default_rng(0).bytes(16384))  # xz cannot shrink it
+    packs = tmp_path / "packs"
+    packs.mkdir()
+    with tarfile.open(packs / "b_separate.tar.xz", "w:xz") as tar:
+        tar.add(run, arcname=run.name)
+    study = load_repo_script("scripts/_stream_study.py")
+    assert len(study.split_file(packs / "b_separate.tar.xz", part_bytes=1024)) > 1
+    packs.chmod(0o555)  # the device's files come back read-only
+    try:
+        names = packs_mod._unpack(packs, tmp_path / "root")
+    finally:
+        packs.chmod(0o755)
+    ckpt = tmp_path / "root" / "ckpt" / "b_separate"
+    assert names == ["b_separate"]
+    assert (ckpt / "model.safetensors").read_bytes() == (run / "model.safetensors").read_bytes()
+    assert (ckpt / "train_state.json").read_text() == '{"step": 3}'
