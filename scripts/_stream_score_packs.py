@@ -4,8 +4,8 @@ and assemble the study's table from per-(arm, task) evaluation directories.
     python scripts/_stream_score_packs.py eval PACKS ROOT [TASKS]   # resumable; ROOT/<arm>/<task>/
     python scripts/_stream_score_packs.py table ROOT OUT            # OUT/results.{json,md}
 
-``eval`` unpacks each ``PACKS/<arm>.tar.xz`` (bf16 weights; or its parts ``<arm>.tar.xz.p0``,
-``.p1``, ... where the pack was split to come back from the device) under ``ROOT/ckpt/<arm>``, then
+``eval`` unpacks each ``PACKS/<arm>.tar.xz`` (bf16 weights; or its parts ``<arm>.tar.xz.p0of<n>``,
+``.p1of<n>``, ... where the pack was split to come back from the device) under ``ROOT/ckpt/<arm>``, then
 scores the stand-still and scripted-expert rows and every arm on each task (comma list; default
 the four ``mm-*`` tasks), EPT episodes per task (default 25), seed 0, EVAL_WORKERS processes
 (default 2), on DEVICE (default cpu). A cell already holding ``results.json`` -- scored here or
@@ -38,7 +38,7 @@ REFS = {"zero": "stand still (zero)", "expert": "scripted expert"}
 def _unpack(packs: Path, root: Path) -> list[str]:
     names = []
     whole = {p.name[: -len(".tar.xz")] for p in packs.glob("*.tar.xz")}
-    split = {p.name[: -len(".tar.xz.p0")] for p in packs.glob("*.tar.xz.p0")}  # split_file's parts
+    split = {p.name.split(".tar.xz.p")[0] for p in packs.glob("*.tar.xz.p0of*")}  # split_file's parts
     for name in sorted(whole | split):
         if name not in ARMS:
             raise SystemExit(f"unknown arm pack {name!r}.tar.xz; valid: {', '.join(ARMS)}")

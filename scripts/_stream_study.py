@@ -6,7 +6,7 @@ Study, built the same way in every process so that all of them share one cache.
     python scripts/_stream_study.py table          # assemble every row from the cache
     python scripts/_stream_study.py pack DEST      # each trained arm of ARMS as DEST/<arm>.tar.xz
                                                    # (bf16 weights, no optimizer: to score elsewhere;
-                                                   # one over 15 MiB as <arm>.tar.xz.p0, .p1, ...)
+                                                   # one over 15 MiB as <arm>.tar.xz.p0of2, .p1of2)
     python scripts/_stream_study.py cells DEST     # each arm's scored cells as DEST/<arm>/<task>/results.json
                                                    # (the layout scripts/_stream_score_packs.py reads)
 
@@ -20,6 +20,7 @@ TASKS picks the training data, so changing it names other training runs.
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -114,20 +115,31 @@ def _pack(names: list[str], out: Path, dest: Path) -> int:
     return 0
 
 
-# The device hands back files of at most 16 MiB; (b) has two action DiTs and packs to ~19 MB.
+# The device hands back files of at most 16 MiB; (b) has two action DiTs, 20 MB of bf16 weights.
 PART_BYTES = 15 * 2**20
 
 
+def _parts(path: Path) -> list[tuple[int, int, Path]]:
+    """The existing ``path.p<i>of<n>`` files as (i, n, file), in index order."""
+    found = [(int(m.group(1)), int(m.group(2)), p) for p in path.parent.glob(path.name + ".p*")
+             if (m := re.fullmatch(re.escape(path.name) + r"\.p(\d+)of(\d+)", p.name))]
+    return sorted(found)
+
+
 def split_file(path: Path, part_bytes: int = PART_BYTES) -> list[Path]:
-    """Leave ``path`` whole if it fits in ``part_bytes``, else replace it by ``path.p0``,
-    ``path.p1``, ... of at most ``part_bytes`` each (joined again by :func:`join_parts`)."""
+    """Leave ``path`` whole if it fits in ``part_bytes``, else replace it by ``path.p0of<n>``,
+    ``path.p1of<n>``, ... of at most ``part_bytes`` each (joined again by :func:`join_parts`).
+    Parts left by an earlier split of the same name are removed first."""
+    for *_, old in _parts(path):
+        old.unlink()
     if path.stat().st_size <= part_bytes:
         return [path]
+    n = -(-path.stat().st_size // part_bytes)
     parts = []
     with open(path, "rb") as f:
-        while chunk := f.read(part_bytes):
-            part = path.with_name(f"{path.name}.p{len(parts)}")
-            part.with_name(part.name + ".tmp").write_bytes(chunk)
+        for i in range(n):
+            part = path.with_name(f"{path.name}.p{i}of{n}")
+            part.with_name(part.name + ".tmp").write_bytes(f.read(part_bytes))
             os.replace(part.with_name(part.name + ".tmp"), part)
             parts.append(part)
     path.unlink()
@@ -135,21 +147,25 @@ def split_file(path: Path, part_bytes: int = PART_BYTES) -> list[Path]:
 
 
 def join_parts(path: Path, out: Path) -> Path:
-    """``path`` itself if it exists, else ``path.p0``, ``path.p1``, ... joined into ``out`` (the
-    parts may lie in a read-only folder). Raises FileNotFoundError naming the first part missing."""
+    """``path`` itself if it exists, else its parts ``path.p<i>of<n>`` joined into ``out`` (the
+    parts may lie in a read-only folder). Raises FileNotFoundError naming a missing part."""
     if path.is_file():
         return path
-    parts = sorted(path.parent.glob(path.name + ".p*"), key=lambda p: int(p.name.rsplit(".p", 1)[1]))
+    parts = _parts(path)
     if not parts:
-        raise FileNotFoundError(f"neither {path} nor {path}.p0 exists")
-    for i, p in enumerate(parts):
-        if p.name != f"{path.name}.p{i}":
-            raise FileNotFoundError(f"{path}.p{i} is missing (have {', '.join(q.name for q in parts)})")
+        raise FileNotFoundError(f"neither {path} nor its parts {path.name}.p0of<n>, ... exist")
+    n = parts[0][1]
+    have = {(i, k) for i, k, _ in parts}
+    for i in range(n):
+        if (i, n) not in have:
+            raise FileNotFoundError(f"{path}.p{i}of{n} is missing "
+                                    f"(have {', '.join(p.name for *_, p in parts)})")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     with open(tmp, "wb") as f:
-        for p in parts:
-            f.write(p.read_bytes())
+        for _, k, p in parts:
+            if k == n:
+                f.write(p.read_bytes())
     os.replace(tmp, out)
     return out
 

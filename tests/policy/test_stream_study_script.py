@@ -55,7 +55,7 @@ def test_pack_split_and_join_round_trip(script, tmp_path):
     whole = tmp_path / "b_separate.tar.xz"
     whole.write_bytes(data)
     parts = script.split_file(whole, part_bytes=4096)
-    assert [p.name for p in parts] == [f"b_separate.tar.xz.p{i}" for i in range(3)]
+    assert [p.name for p in parts] == [f"b_separate.tar.xz.p{i}of3" for i in range(3)]
     assert not whole.exists() and all(p.stat().st_size <= 4096 for p in parts)
     joined = script.join_parts(whole, tmp_path / "out" / "b_separate.tar.xz")
     assert joined.read_bytes() == data and joined.parent.name == "out"
@@ -65,8 +65,15 @@ def test_pack_split_and_join_round_trip(script, tmp_path):
     assert script.split_file(small, part_bytes=4096) == [small] and small.is_file()
     assert script.join_parts(small, tmp_path / "unused") == small
 
-    parts[1].unlink()
-    with pytest.raises(FileNotFoundError, match=r"b_separate\.tar\.xz\.p1 is missing"):
+    # a leftover temp file is no part; a later, smaller split removes the stale third part
+    (tmp_path / "b_separate.tar.xz.p0of2.tmp").write_bytes(b"junk")
+    whole.write_bytes(data[:6000])
+    assert len(script.split_file(whole, part_bytes=4096)) == 2
+    assert not list(tmp_path.glob("b_separate.tar.xz.p*of3"))
+    assert script.join_parts(whole, tmp_path / "out2.tar.xz").read_bytes() == data[:6000]
+
+    (tmp_path / "b_separate.tar.xz.p1of2").unlink()  # the last part: a count in the names catches it
+    with pytest.raises(FileNotFoundError, match=r"b_separate\.tar\.xz\.p1of2 is missing"):
         script.join_parts(whole, tmp_path / "again.tar.xz")
     with pytest.raises(FileNotFoundError, match="neither"):
         script.join_parts(tmp_path / "c_concat.tar.xz", tmp_path / "x")
