@@ -55,6 +55,8 @@ def _unpack(packs: Path, root: Path) -> list[str]:
                         tar.extract(m, tmp, filter="data")
             shutil.rmtree(dst, ignore_errors=True)  # a folder without train_state.json is no checkpoint
             os.replace(tmp, dst)  # whole or not at all
+            if tar_path.parent != packs:  # joined from parts here: the unpacked folder replaces it
+                tar_path.unlink()
         names.append(name)
     return names
 

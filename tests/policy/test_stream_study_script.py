@@ -102,3 +102,4 @@ def test_score_packs_unpacks_a_split_pack(tmp_path):
     assert names == ["b_separate"]
     assert (ckpt / "model.safetensors").read_bytes() == (run / "model.safetensors").read_bytes()
     assert (ckpt / "train_state.json").read_text() == '{"step": 3}'
+    assert sorted(q.name for q in ckpt.parent.iterdir()) == ["b_separate"]  # no joined tarball left
