@@ -28,7 +28,7 @@ from tqdm import tqdm
 from . import machine, metrics
 from .controllers.base import STOP
 from .errors import UniwamError
-from .fileio import write_text_atomic
+from .fileio import to_plain, write_text_atomic
 
 __all__ = ["EvalConfig", "episode_seed", "evaluate", "run_episode", "write_results"]
 
@@ -58,18 +58,6 @@ class EvalConfig:
 
 def episode_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 def run_episode(env, policy, index: int, seed: int, *, on_tick: Callable | None = None,
@@ -147,7 +135,7 @@ def run_episode(env, policy, index: int, seed: int, *, on_tick: Callable | None 
     # Mobile manipulation scores the base where it stopped for manipulation, when it did.
     pos_err = info.get("e_pos_at_stop") if info.get("e_pos_at_stop") is not None else info.get("pos_error_m")
     head_err = info.get("e_head_at_stop") if info.get("e_head_at_stop") is not None else info.get("head_error_rad")
-    return _jsonable({
+    return to_plain({
         "index": index,
         "seed": seed,
         "task": env.task.name,
@@ -395,7 +383,7 @@ def evaluate(cfg: EvalConfig, out_dir: str | os.PathLike | None = None, *, progr
     bar.close()
     records.sort(key=lambda r: r["index"])
     results = {
-        "config": _jsonable({k: v for k, v in cfg.__dict__.items()}),
+        "config": to_plain({k: v for k, v in cfg.__dict__.items()}),
         "summary": metrics.summarize(records),
         "episodes": records,
         "wall_s": time.perf_counter() - t0,
@@ -424,7 +412,7 @@ class _Resume:
     def __init__(self, cfg: EvalConfig, out_dir: str):
         import hashlib
 
-        decides = {k: v for k, v in _jsonable(cfg.__dict__).items()
+        decides = {k: v for k, v in to_plain(cfg.__dict__).items()
                    if k not in ("episodes", "workers", "video_episodes", "record", "ray")}
         decides["policy_files"] = _policy_stamp(cfg.policy)
         self._key = hashlib.sha256(json.dumps(decides, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -436,7 +424,7 @@ class _Resume:
 
     @staticmethod
     def _init_key(init) -> str:
-        return json.dumps(_jsonable(init), sort_keys=True, default=str)
+        return json.dumps(to_plain(init), sort_keys=True, default=str)
 
     def load(self, jobs: list) -> list[dict]:
         records = []

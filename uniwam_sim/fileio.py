@@ -1,5 +1,5 @@
-"""Small helpers shared by the writers: atomic text writes, content hashes, and the process
-pool the exporters spread episodes over."""
+"""Small helpers shared by the writers: atomic text writes, content hashes, numpy-to-JSON
+conversion, and the process pool the exporters spread episodes over."""
 
 from __future__ import annotations
 
@@ -7,7 +7,9 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["process_map", "sha256_file", "write_text_atomic"]
+import numpy as np
+
+__all__ = ["process_map", "sha256_file", "to_plain", "write_text_atomic"]
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
@@ -20,6 +22,21 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def to_plain(obj):
+    """``obj`` with numpy arrays and scalars inside dicts, lists and tuples turned into plain
+    Python lists and numbers (tuples become lists), ready for ``json.dumps``; other values pass
+    unchanged."""
+    if isinstance(obj, dict):
+        return {k: to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
 
 
 def sha256_file(path: str | os.PathLike) -> str:

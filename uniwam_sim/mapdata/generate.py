@@ -55,7 +55,7 @@ import numpy as np
 
 from .. import se2
 from ..errors import UniwamError
-from ..fileio import sha256_file, write_text_atomic
+from ..fileio import sha256_file, to_plain, write_text_atomic
 from ..metrics import range_of
 from ..recording import EpisodeWriter
 from .curation import CurationConfig, curate
@@ -332,7 +332,7 @@ def run_scene(cfg: GenConfig, s: int, done: set, out: Path, emit, timers=None) -
         timers["feasibility_s"] += report.pop("feasibility_s", 0.0)
         cur = out / "curation"
         cur.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(cur / f"{scene.scene_id}.json", json.dumps(_plain(report), indent=1, sort_keys=True))
+        write_text_atomic(cur / f"{scene.scene_id}.json", json.dumps(to_plain(report), indent=1, sort_keys=True))
         for plan in plans:
             eid = episode_id(cfg.seed, s, plan.target_index, plan.episode_index)
             if eid in done:
@@ -347,17 +347,6 @@ def run_scene(cfg: GenConfig, s: int, done: set, out: Path, emit, timers=None) -
         sim.close()
     return timers
 
-
-def _plain(obj):
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 # ----------------------------------------------------------------------------- manifest / resume
