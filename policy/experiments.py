@@ -160,6 +160,7 @@ class Study:
     eval_seed: int | None = None
     eval_workers: int = 1
     eval_device: str | None = None
+    eval_policy_mode: str = "eager"  # the trained arms' sampler (uniwam_sim.evaluate.EvalConfig.policy_mode)
     reference_episodes: int | None = None
     env_kwargs: dict = field(default_factory=dict)
     video: bool = False
@@ -181,6 +182,9 @@ class Study:
             raise ValueError(f"steps and episodes must be >= 1; got steps={self.steps}, episodes={self.episodes}")
         if any(a.mapdata_fraction not in (None, 0.0) for a in self.arms) and not self.mapdata:
             raise ValueError("arms with a MAP-Data fraction > 0 need Study.mapdata directories")
+        if self.eval_policy_mode != "eager" and not str(self.eval_device or self.device).startswith("cuda"):
+            raise ValueError(f"eval_policy_mode {self.eval_policy_mode!r} needs a CUDA evaluation device; "
+                             f"got {self.eval_device or self.device!r} (use 'eager' on CPU)")
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -438,7 +442,8 @@ def _evaluate(study: Study, policy: str, task: str, episodes: int, eval_dir: Pat
     cfg = EvalConfig(task=task, embodiment=info["embodiment"], policy=policy, episodes=episodes,
                      seed=study.seed if study.eval_seed is None else study.eval_seed, workers=study.eval_workers,
                      device=study.eval_device or study.device, video_episodes=(0,) if study.video else (),
-                     env_kwargs=dict(study.env_kwargs))
+                     env_kwargs=dict(study.env_kwargs),
+                     policy_mode="eager" if policy in REFERENCE_KINDS else study.eval_policy_mode)
     log(f"eval {policy if policy in REFERENCE_KINDS else Path(policy).name} on {task}: {episodes} episodes")
     return evaluate(cfg, eval_dir, progress=progress)
 
@@ -528,7 +533,10 @@ def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, 
             for task in () if train_only else study.tasks:
                 # Results do not depend on the worker count (episode seeds come from (seed, index)).
                 ekey = _hash({"env": _eval_kwargs(study), "video": study.video,
-                              "device": study.eval_device or study.device})
+                              "device": study.eval_device or study.device}
+                             # named only when not eager, so the cells cached before it keep their keys
+                             | ({"policy_mode": study.eval_policy_mode}
+                                if arm.kind == "train" and study.eval_policy_mode != "eager" else {}))
                 seed = study.seed if study.eval_seed is None else study.eval_seed
                 eval_dir = eval_root / f"{task}-n{episodes}-seed{seed}-{step_tag}-{ekey}"
                 res = _evaluate(study, policy, task, episodes, eval_dir, progress, log)

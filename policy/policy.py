@@ -35,7 +35,7 @@ import torch
 from .checkpoint import load_checkpoint
 from .config import STREAMS
 from .data import NormStats, _pad_state, eef_change_frame, obs_canvas
-from .inference import ActionSampler
+from .inference import MODES, ActionSampler
 from .model import UniWAM, pack_order
 from .tokenizer import frames_to_float
 
@@ -209,7 +209,10 @@ class UniWAMPolicy:
 
 def load_policy(checkpoint_dir: str, device: str = "cpu", streams=None, seed: int = 0,
                 mode: str = "eager") -> UniWAMPolicy:
-    """Load a trained UniWAM checkpoint dir (``uniwam-sim train --out DIR``) as a Policy."""
+    """Load a trained UniWAM checkpoint dir (``uniwam-sim train --out DIR``) as a Policy whose
+    sampler runs in ``mode`` (:data:`uniwam_policy.inference.MODES`)."""
+    if mode not in MODES:
+        raise ValueError(f"sampler mode must be one of {MODES}; got {mode!r}")
     if not os.path.isdir(checkpoint_dir):
         raise ValueError(f"checkpoint dir not found: {checkpoint_dir!r}")
     if torch.device(device).type == "cpu":

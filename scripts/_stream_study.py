@@ -12,7 +12,8 @@ Study, built the same way in every process so that all of them share one cache.
 
 Environment: WORK (data under $WORK/npz and $WORK/demos_npz/<task>, cache under $WORK/cache),
 OUT (results), ARMS, STEPS, TRAIN_MIN, EPT (episodes per task), EVAL_WORKERS (per process),
-DEVICE, TOK (the frozen tokenizer's checkpoint), TASKS (whose demos train every arm), EVAL_TASKS
+DEVICE, POLICY_MODE (the trained arms' sampler when scored: eager, or cudagraph on a GPU), TOK (the
+frozen tokenizer's checkpoint), TASKS (whose demos train every arm), EVAL_TASKS
 (the tasks an `eval` scores; default TASKS). Narrow EVAL_TASKS, never TASKS, to score a subset:
 TASKS picks the training data, so changing it names other training runs.
 """
@@ -67,7 +68,8 @@ def study(names: list[str]) -> Study:
         steps=int(env.get("STEPS", "1500")), tasks=eval_tasks, episodes=int(env.get("EPT", "25")), seed=0,
         device=env.get("DEVICE", "cuda"), max_minutes=float(env.get("TRAIN_MIN", "6")),
         train_args=("--tokenizer-from", env.get("TOK", "checkpoints/uniwam-small-mapnav")),
-        eval_workers=int(env.get("EVAL_WORKERS", "3")), setting="one-session")
+        eval_workers=int(env.get("EVAL_WORKERS", "3")), eval_policy_mode=env.get("POLICY_MODE", "eager"),
+        setting="one-session")
 
 
 def main(argv: list[str]) -> int:

@@ -8,6 +8,9 @@
 #   ARMS="a_unified b_separate c_concat d_mixed_joint d_mixed_independent" DEADLINE_S=500 \
 #     bash scripts/stream_score_device.sh $R
 #
+# The arms sample through one CUDA graph per call (POLICY_MODE, default cudagraph: the eager
+# sampler's kernels, replayed without the per-kernel launch cost that made every policy call of
+# 18 workers queue on the one GPU in the 2026-12-14 run, about 40 s an episode).
 # One process per arm (EVAL_WORKERS episode workers each, default 3), task by task in the order
 # of EVAL_TASKS; each finished cell is copied at once to /tmp/cells/<arm>/<task>/results.json
 # (the layout _stream_score_packs.py reads), and RESULTS/cells.tar.xz holds them all at the end.
@@ -19,6 +22,7 @@ PY=${PY:-python3}
 ARMS=${ARMS:?ARMS must name the arms to score}
 EVAL_TASKS_ALL=${EVAL_TASKS:-"mm-storage-box mm-sort-cubes mm-clear-cups mm-pour"}
 DEADLINE_S=${DEADLINE_S:-500}
+export POLICY_MODE=${POLICY_MODE:-cudagraph}
 CELLS=${CELLS:-/tmp/cells}
 mkdir -p "$RESULTS" "$CELLS"
 for arm in $ARMS; do  # scoring an arm whose training is unfinished would train it here

@@ -2,13 +2,16 @@
 
 import json
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from uniwam_sim.cli import main
+from uniwam_sim.errors import UniwamError
 from uniwam_sim.evaluate import EvalConfig, evaluate
+from uniwam_sim.policies import resolve
 from uniwam_sim.recording import read_episode
 
 
@@ -224,3 +227,28 @@ def test_cpu_policy_runs_one_torch_thread_whatever_the_core_count(tmp_path, monk
         assert ev.cpu_torch_threads(EvalConfig(policy="zero", device="cpu")) == 2
     finally:
         torch.set_num_threads(before)
+
+
+SHIPPED = str(Path(__file__).resolve().parents[1] / "checkpoints" / "uniwam-small-mapnav")
+
+
+def test_policy_mode_is_checked_before_any_work(capsys):
+    # the CUDA-graph samplers need a GPU and a checkpoint; each misuse names what is valid
+    with pytest.raises(ValueError, match="needs a CUDA device"):
+        EvalConfig(policy=SHIPPED, policy_mode="cudagraph", device="cpu")
+    with pytest.raises(ValueError, match="checkpoint policies only; policy 'zero'"):
+        EvalConfig(policy="zero", policy_mode="cudagraph", device="cuda")
+    assert EvalConfig(policy=SHIPPED, policy_mode="cudagraph", device="cuda").policy_mode == "cudagraph"
+    with pytest.raises(UniwamError, match="checkpoint policies only"):
+        resolve("expert", mode="cudagraph")
+    with pytest.raises(ValueError, match=r"sampler mode must be one of \('eager', 'compile', 'cudagraph'"):
+        resolve(SHIPPED, mode="cudagraf")
+    # the CLI fails fast on a bad mode name, before it spawns a worker
+    assert main(["eval", "--policy", SHIPPED, "--policy-mode", "cudagraf", "--episodes", "1"]) == 2
+    assert "cudagraf" in capsys.readouterr().err
+
+
+def test_policy_mode_reaches_the_checkpoint_sampler():
+    pol = resolve(SHIPPED, mode="compile")  # builds on CPU; torch.compile only runs at the first call
+    assert pol.sampler.mode == "compile"
+    assert resolve(SHIPPED).sampler.mode == "eager"

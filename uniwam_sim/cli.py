@@ -24,12 +24,12 @@ def _eval(args) -> int:
     check_name("task", args.task, task_ids())
     embodiments.load(args.embodiment)
     if args.policy != "expert":  # task experts are built with their env by the evaluator
-        resolve(args.policy, task=args.task)
+        resolve(args.policy, task=args.task, mode=args.policy_mode)
     video = tuple(range(args.videos))
     cfg = EvalConfig(task=args.task, embodiment=args.embodiment, policy=args.policy, episodes=args.episodes,
                      seed=args.seed, workers=args.workers, render_quality=args.render_quality,
                      execute_steps=args.execute_steps, video_episodes=video, record=args.record, device=args.device,
-                     ray=args.ray)
+                     policy_mode=args.policy_mode, ray=args.ray)
     initial_configs = None
     if args.replay:
         from .reports import load_run
@@ -106,6 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--replay", metavar="RUN_DIR", default=None,
                    help="replay the initial configurations recorded in an earlier run's results.json")
     e.add_argument("--device", default="cpu", help="torch device for checkpoint policies")
+    e.add_argument("--policy-mode", default="eager",
+                   help="sampler of a checkpoint policy on CUDA: eager, or cudagraph (one CUDA graph per "
+                        "call; the same numbers, far less launch overhead) and the compiled modes of "
+                        "uniwam_policy.inference.MODES")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(fn=_eval)
 

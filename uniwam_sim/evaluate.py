@@ -46,6 +46,10 @@ class EvalConfig:
     video_episodes: tuple[int, ...] = (0,)  # episode indices whose nav camera goes to MP4
     record: bool = False  # one MCAP per episode
     device: str = "cpu"
+    # sampler of a checkpoint policy (uniwam_policy.inference.MODES); the CUDA-graph modes cut a
+    # GPU policy call's launch overhead (small preset: about 52 -> 8 ms on an H100), which matters
+    # when many evaluation workers share one GPU
+    policy_mode: str = "eager"
     ray: str | None = None  # Ray address ("local" starts one here); None: local processes
     env_kwargs: dict = field(default_factory=dict)
 
@@ -54,6 +58,13 @@ class EvalConfig:
             raise ValueError(f"episodes must be >= 1; got {self.episodes}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1; got {self.workers}")
+        if self.policy_mode != "eager":
+            if not (Path(self.policy) / "config.json").is_file():
+                raise ValueError(f"policy_mode {self.policy_mode!r} applies to checkpoint policies only; "
+                                 f"policy {self.policy!r} is none (use policy_mode='eager')")
+            if not str(self.device).startswith("cuda"):
+                raise ValueError(f"policy_mode {self.policy_mode!r} needs a CUDA device (device={self.device!r}); "
+                                 "on CPU use policy_mode='eager'")
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -227,7 +238,8 @@ def _worker_init(cfg: EvalConfig) -> None:
                    **({"observe_images": False} | dict(cfg.env_kwargs)))
         _WORKER.update(cfg=cfg, policy=make_expert(env), env=env)
         return
-    policy = resolve(cfg.policy, task=cfg.task, device=cfg.device, streams=task_streams(cfg.task, cfg.embodiment))
+    policy = resolve(cfg.policy, task=cfg.task, device=cfg.device, streams=task_streams(cfg.task, cfg.embodiment),
+                     mode=cfg.policy_mode)
     _limit_cpu_threads(cfg)
     _WORKER.update(cfg=cfg, policy=policy, env=_make_env(cfg, policy))
 
@@ -414,6 +426,8 @@ class _Resume:
 
         decides = {k: v for k, v in to_plain(cfg.__dict__).items()
                    if k not in ("episodes", "workers", "video_episodes", "record", "ray")}
+        if decides.get("policy_mode") == "eager":  # the default keeps the keys of runs made before it existed
+            del decides["policy_mode"]
         decides["policy_files"] = _policy_stamp(cfg.policy)
         self._key = hashlib.sha256(json.dumps(decides, sort_keys=True, default=str).encode()).hexdigest()[:16]
         self.dir = Path(out_dir) / "partial" / self._key  # one folder per configuration

@@ -44,13 +44,20 @@ class ZeroPolicy:
         return {"nav": np.zeros((self.metadata["action_horizon"], 3), np.float32)}
 
 
-def resolve(spec: str, *, task: str = "map-nav", device: str = "cpu", streams: tuple[str, ...] | None = None) -> Policy:
+def resolve(spec: str, *, task: str = "map-nav", device: str = "cpu", streams: tuple[str, ...] | None = None,
+            mode: str = "eager") -> Policy:
     """A policy from a CLI string: ``expert``, ``zero``, a checkpoint dir, ``ws://`` or ``zmq://``.
 
     ``streams``: the streams the task uses; a checkpoint policy then predicts only those.
+    ``mode``: a checkpoint policy's sampler (``uniwam_policy.inference.MODES``); the other
+    policies have none, so for them only ``"eager"`` is valid.
     """
     if not isinstance(spec, str) or not spec:
         raise UniwamError(f"policy must be one of {POLICY_FORMS}; got {spec!r}")
+    is_checkpoint = Path(spec).is_dir() and (Path(spec) / "config.json").exists()
+    if mode != "eager" and not is_checkpoint:
+        raise UniwamError(f"policy mode {mode!r} applies to checkpoint policies only; policy {spec!r} "
+                          "runs as it is (use mode 'eager')")
     if spec == "zero":
         return ZeroPolicy()
     if spec == "expert":
@@ -75,11 +82,11 @@ def resolve(spec: str, *, task: str = "map-nav", device: str = "cpu", streams: t
 
         return ZmqPolicy(spec)
     path = Path(spec)
-    if path.is_dir() and (path / "config.json").exists():
+    if is_checkpoint:
         try:
             from uniwam_policy import load_policy
         except ImportError as e:  # torch is only needed for learned policies
             raise UniwamError(f"loading checkpoint {spec!r} needs the policy package: {e}") from e
-        return load_policy(str(path), device=device, streams=list(streams) if streams else None)
+        return load_policy(str(path), device=device, streams=list(streams) if streams else None, mode=mode)
     hint = " (a directory without config.json)" if path.is_dir() else ""
     raise UniwamError(f"unknown policy {spec!r}{hint}. Valid forms: {POLICY_FORMS}.")

@@ -61,6 +61,9 @@ def test_arm_and_study_validation():
         Study("s", arms=(Arm("a"), Arm("a")))
     with pytest.raises(ValueError, match="mapdata"):
         Study("s", arms=(Arm("a", mapdata_fraction=0.5),))
+    with pytest.raises(ValueError, match="eval_policy_mode 'cudagraph' needs a CUDA evaluation device; got 'cpu'"):
+        Study("s", arms=(Arm("a"),), eval_policy_mode="cudagraph")
+    assert Study("s", arms=(Arm("a"),), device="cpu", eval_device="cuda", eval_policy_mode="cudagraph")
     with pytest.raises(ValueError, match="train_seed"):
         Arm("s", train_seed=-1)
     with pytest.raises(ValueError, match="train seed"):
