@@ -182,9 +182,11 @@ class Study:
             raise ValueError(f"steps and episodes must be >= 1; got steps={self.steps}, episodes={self.episodes}")
         if any(a.mapdata_fraction not in (None, 0.0) for a in self.arms) and not self.mapdata:
             raise ValueError("arms with a MAP-Data fraction > 0 need Study.mapdata directories")
-        if self.eval_policy_mode != "eager" and not str(self.eval_device or self.device).startswith("cuda"):
+        from .inference import CPU_MODES
+
+        if self.eval_policy_mode not in CPU_MODES and not str(self.eval_device or self.device).startswith("cuda"):
             raise ValueError(f"eval_policy_mode {self.eval_policy_mode!r} needs a CUDA evaluation device; "
-                             f"got {self.eval_device or self.device!r} (use 'eager' on CPU)")
+                             f"got {self.eval_device or self.device!r} (on CPU use one of {CPU_MODES})")
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)

@@ -9,7 +9,9 @@ encoder, the prefill and the cached action step, compiled separately as in the r
 ``compile+cudagraph`` (the MoT layer compiled once, shared by all layers, inside that graph);
 ``compilefull+cudagraph`` (static KV buffers, the whole 30-layer prefill and action step each
 compiled as one graph so elementwise work fuses across layer boundaries, inside the CUDA
-graph); ``autotune+cudagraph`` (the same with inductor's GEMM autotuning of the action step,
+graph); ``compilefull`` (the same without the CUDA graph: the compiled mode for CPUs, where a
+``small`` policy call drops from about 134 to 92 ms on one core of a 2-core AMD EPYC VM after
+about 100 s of compilation per process from a cold inductor cache); ``autotune+cudagraph`` (the same with inductor's GEMM autotuning of the action step,
 whose Triton matmuls can take the bias/activation/residual epilogues and avoid split-K
 reduction kernels); ``flex+cudagraph`` (``compilefull+cudagraph`` with every attention through
 FlexAttention, which inductor turns into generated Triton kernels, in place of cuDNN SDPA: the
@@ -28,11 +30,12 @@ import torch
 from .flow import inference_sigmas
 from .model import UniWAM
 
-__all__ = ["ActionSampler", "MODES", "capture_graph", "compile_layers"]
+__all__ = ["ActionSampler", "CPU_MODES", "MODES", "capture_graph", "compile_layers"]
 
 MODES = ("eager", "compile", "cudagraph", "compile+cudagraph", "compilefull+cudagraph",
-         "autotune+cudagraph", "flex+cudagraph")
-_STATIC_KV_MODES = ("compilefull+cudagraph", "autotune+cudagraph", "flex+cudagraph")
+         "autotune+cudagraph", "flex+cudagraph", "compilefull")
+CPU_MODES = ("eager", "compilefull")  # the others capture CUDA graphs or need CUDA's inductor paths
+_STATIC_KV_MODES = ("compilefull+cudagraph", "autotune+cudagraph", "flex+cudagraph", "compilefull")
 
 
 def compile_layers(model: UniWAM, tokenizer=None) -> None:

@@ -239,6 +239,7 @@ def test_policy_mode_is_checked_before_any_work(capsys):
     with pytest.raises(ValueError, match="checkpoint policies only; policy 'zero'"):
         EvalConfig(policy="zero", policy_mode="cudagraph", device="cuda")
     assert EvalConfig(policy=SHIPPED, policy_mode="cudagraph", device="cuda").policy_mode == "cudagraph"
+    assert EvalConfig(policy=SHIPPED, policy_mode="compilefull").policy_mode == "compilefull"  # CPU's compiled mode
     with pytest.raises(UniwamError, match="checkpoint policies only"):
         resolve("expert", mode="cudagraph")
     with pytest.raises(ValueError, match=r"sampler mode must be one of \('eager', 'compile', 'cudagraph'"):

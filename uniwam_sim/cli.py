@@ -107,9 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replay the initial configurations recorded in an earlier run's results.json")
     e.add_argument("--device", default="cpu", help="torch device for checkpoint policies")
     e.add_argument("--policy-mode", default="eager",
-                   help="sampler of a checkpoint policy on CUDA: eager, or cudagraph (one CUDA graph per "
-                        "call; the same numbers, far less launch overhead) and the compiled modes of "
-                        "uniwam_policy.inference.MODES")
+                   help="sampler of a checkpoint policy: eager; on CUDA cudagraph (one CUDA graph per "
+                        "call: the same numbers, far less launch overhead) and the compiled modes of "
+                        "uniwam_policy.inference.MODES; on CPU compilefull (about 1.5x faster calls after "
+                        "a compile of up to about 100 s per worker)")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(fn=_eval)
 

@@ -30,6 +30,9 @@ from .controllers.base import STOP
 from .errors import UniwamError
 from .fileio import to_plain, write_text_atomic
 
+# uniwam_policy.inference.CPU_MODES, repeated so that evaluating without torch needs no import
+CPU_POLICY_MODES = ("eager", "compilefull")
+
 __all__ = ["EvalConfig", "episode_seed", "evaluate", "run_episode", "write_results"]
 
 
@@ -48,7 +51,7 @@ class EvalConfig:
     device: str = "cpu"
     # sampler of a checkpoint policy (uniwam_policy.inference.MODES); the CUDA-graph modes cut a
     # GPU policy call's launch overhead (small preset: about 52 -> 8 ms on an H100), which matters
-    # when many evaluation workers share one GPU
+    # when many evaluation workers share one GPU; "compilefull" is the compiled mode for CPUs
     policy_mode: str = "eager"
     ray: str | None = None  # Ray address ("local" starts one here); None: local processes
     env_kwargs: dict = field(default_factory=dict)
@@ -62,9 +65,9 @@ class EvalConfig:
             if not (Path(self.policy) / "config.json").is_file():
                 raise ValueError(f"policy_mode {self.policy_mode!r} applies to checkpoint policies only; "
                                  f"policy {self.policy!r} is none (use policy_mode='eager')")
-            if not str(self.device).startswith("cuda"):
+            if self.policy_mode not in CPU_POLICY_MODES and not str(self.device).startswith("cuda"):
                 raise ValueError(f"policy_mode {self.policy_mode!r} needs a CUDA device (device={self.device!r}); "
-                                 "on CPU use policy_mode='eager'")
+                                 f"on CPU use one of {CPU_POLICY_MODES}")
 
 
 def episode_seed(seed: int, index: int) -> int:

@@ -64,6 +64,7 @@ def test_arm_and_study_validation():
     with pytest.raises(ValueError, match="eval_policy_mode 'cudagraph' needs a CUDA evaluation device; got 'cpu'"):
         Study("s", arms=(Arm("a"),), eval_policy_mode="cudagraph")
     assert Study("s", arms=(Arm("a"),), device="cpu", eval_device="cuda", eval_policy_mode="cudagraph")
+    assert Study("s", arms=(Arm("a"),), eval_policy_mode="compilefull").eval_policy_mode == "compilefull"
     with pytest.raises(ValueError, match="train_seed"):
         Arm("s", train_seed=-1)
     with pytest.raises(ValueError, match="train seed"):

@@ -250,3 +250,27 @@ def test_compiled_static_kv_sampler_with_flex_attention_equals_eager(model):
     for s in ref:
         torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
     assert all(layer.attn_impl == "sdpa" for layer in model.layers)
+
+
+@torch.no_grad()
+def test_compilefull_sampler_equals_eager_on_cpu(model):
+    """``compilefull``, the compiled mode for CPU evaluation (static KV; encoder, whole prefill
+    and whole action step each compiled by inductor), returns the eager chunk, prefix included."""
+    from uniwam_policy.inference import ActionSampler
+
+    cfg = model.cfg
+    tok = build_tokenizer(cfg.tokenizer).eval()
+    g = torch.Generator().manual_seed(9)
+    counts = {"manip": 1, "nav": 1}
+    frame = torch.rand(2, 3, *cfg.tokenizer.canvas_hw, generator=g) * 2 - 1
+    ids, tmask = model.text.tokenize(["pick up the cup", "go to the table"])
+    state, sv = torch.randn(2, cfg.model.state_dim, generator=g), torch.tensor([True, True])
+    noise = {s: torch.randn(n, cfg.model.horizon, STREAM_DIMS[s], generator=g) for s, n in counts.items()}
+    prefix = {s: torch.randn_like(v) for s, v in noise.items()}
+    fast = ActionSampler(model, tok, 10, mode="compilefull")
+    assert fast.static_kv and fast.attn_impl == "sdpa"
+    for P in (0, 3):
+        ref = ActionSampler(model, tok, 10)(counts, frame, ids, tmask, state, sv, noise, prefix, P)
+        out = fast(counts, frame, ids, tmask, state, sv, noise, prefix, P)
+        for s in ref:
+            torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
