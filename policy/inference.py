@@ -9,9 +9,10 @@ encoder, the prefill and the cached action step, compiled separately as in the r
 ``compile+cudagraph`` (the MoT layer compiled once, shared by all layers, inside that graph);
 ``compilefull+cudagraph`` (static KV buffers, the whole 30-layer prefill and action step each
 compiled as one graph so elementwise work fuses across layer boundaries, inside the CUDA
-graph); ``compilefull`` (the same without the CUDA graph: the compiled mode for CPUs, where a
-``small`` policy call drops from about 134 to 92 ms on one core of a 2-core AMD EPYC VM after
-about 100 s of compilation per process from a cold inductor cache); ``autotune+cudagraph`` (the same with inductor's GEMM autotuning of the action step,
+graph); ``compilefull`` (the same without the CUDA graph: the compiled mode for CPUs. On one
+core of a 2-core AMD EPYC VM a bare ``small`` sampler call drops from 134 to 92 ms; in the closed
+loop, ``mm-storage-box`` with the shipped checkpoint, a whole policy call from 90 to 73 ms and an
+episode's wall time by 9 %, after about 60 s of compilation in the first episode of each worker); ``autotune+cudagraph`` (the same with inductor's GEMM autotuning of the action step,
 whose Triton matmuls can take the bias/activation/residual epilogues and avoid split-K
 reduction kernels); ``flex+cudagraph`` (``compilefull+cudagraph`` with every attention through
 FlexAttention, which inductor turns into generated Triton kernels, in place of cuDNN SDPA: the

@@ -109,8 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--policy-mode", default="eager",
                    help="sampler of a checkpoint policy: eager; on CUDA cudagraph (one CUDA graph per "
                         "call: the same numbers, far less launch overhead) and the compiled modes of "
-                        "uniwam_policy.inference.MODES; on CPU compilefull (about 1.5x faster calls after "
-                        "a compile of up to about 100 s per worker)")
+                        "uniwam_policy.inference.MODES; on CPU compilefull (policy calls about 1.2x faster "
+                        "after about a minute of compilation per worker; worth it for long runs only)")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(fn=_eval)
 
