@@ -253,3 +253,12 @@ def test_policy_mode_reaches_the_checkpoint_sampler():
     pol = resolve(SHIPPED, mode="compile")  # builds on CPU; torch.compile only runs at the first call
     assert pol.sampler.mode == "compile"
     assert resolve(SHIPPED).sampler.mode == "eager"
+
+
+def test_a_non_eager_policy_mode_never_resumes_eager_episodes(tmp_path):
+    from uniwam_sim.evaluate import _Resume
+
+    eager = _Resume(EvalConfig(policy=SHIPPED), tmp_path)
+    compiled = _Resume(EvalConfig(policy=SHIPPED, policy_mode="compilefull"), tmp_path)
+    assert eager.dir != compiled.dir
+    assert _Resume(EvalConfig(policy=SHIPPED, policy_mode="eager"), tmp_path).dir == eager.dir

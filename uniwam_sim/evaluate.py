@@ -420,8 +420,8 @@ class _Resume:
     Each finished episode is written at once (atomically), so an interrupted evaluation -- a
     killed job, a time limit -- reruns only the episodes it lacks. A saved record is reused only
     when everything that decides the episode matches: the task, embodiment, policy (and its
-    files' modification times), seed, render quality, execution steps, device, env kwargs and the
-    episode's recorded start. The episode count and worker count may change between runs.
+    files' modification times), seed, render quality, execution steps, device, sampler mode, env
+    kwargs and the episode's recorded start. The episode count and worker count may change between runs.
     """
 
     def __init__(self, cfg: EvalConfig, out_dir: str):
