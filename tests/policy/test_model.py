@@ -225,6 +225,20 @@ def test_flex_attention_equals_sdpa(model):
         torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
 
 
+def _one_row_per_stream(model, seed: int, instructions: list[str], state_valid: list[bool]):
+    """A fresh tokenizer, counts {"manip": 1, "nav": 1} and the sampler's inputs after counts:
+    (frame, text ids, text mask, state, state_valid, noise, prefix), drawn from ``seed``."""
+    cfg = model.cfg
+    g = torch.Generator().manual_seed(seed)
+    counts = {"manip": 1, "nav": 1}
+    frame = torch.rand(2, 3, *cfg.tokenizer.canvas_hw, generator=g) * 2 - 1
+    ids, tmask = model.text.tokenize(instructions)
+    state, sv = torch.randn(2, cfg.model.state_dim, generator=g), torch.tensor(state_valid)
+    noise = {s: torch.randn(n, cfg.model.horizon, STREAM_DIMS[s], generator=g) for s, n in counts.items()}
+    prefix = {s: torch.randn_like(v) for s, v in noise.items()}
+    return build_tokenizer(cfg.tokenizer).eval(), counts, (frame, ids, tmask, state, sv, noise, prefix)
+
+
 @torch.no_grad()
 def test_compiled_static_kv_sampler_with_flex_attention_equals_eager(model):
     """What ``flex+cudagraph`` runs, less the CUDA graph: the whole prefill and the whole action
@@ -232,21 +246,13 @@ def test_compiled_static_kv_sampler_with_flex_attention_equals_eager(model):
     SDPA sampler (about 50 s of compilation on a 2-core CPU)."""
     from uniwam_policy.inference import ActionSampler
 
-    cfg = model.cfg
-    tok = build_tokenizer(cfg.tokenizer).eval()
-    g = torch.Generator().manual_seed(8)
-    counts = {"manip": 1, "nav": 1}
-    frame = torch.rand(2, 3, *cfg.tokenizer.canvas_hw, generator=g) * 2 - 1
-    ids, tmask = model.text.tokenize(["open the box", "go to the sink"])
-    state, sv = torch.randn(2, cfg.model.state_dim, generator=g), torch.tensor([True, False])
-    noise = {s: torch.randn(n, cfg.model.horizon, STREAM_DIMS[s], generator=g) for s, n in counts.items()}
-    prefix = {s: torch.randn_like(v) for s, v in noise.items()}
-    ref = ActionSampler(model, tok, 10)(counts, frame, ids, tmask, state, sv, noise, prefix, 2)
+    tok, counts, inputs = _one_row_per_stream(model, 8, ["open the box", "go to the sink"], [True, False])
+    ref = ActionSampler(model, tok, 10)(counts, *inputs, 2)
     fast = ActionSampler(model, tok, 10, static_kv=True)
     fast.attn_impl = "flex"
     fast._prefill = torch.compile(model.prefill, dynamic=False)
     fast._step = torch.compile(model.action_step, dynamic=False)
-    out = fast(counts, frame, ids, tmask, state, sv, noise, prefix, 2)
+    out = fast(counts, *inputs, 2)
     for s in ref:
         torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
     assert all(layer.attn_impl == "sdpa" for layer in model.layers)
@@ -258,19 +264,11 @@ def test_compilefull_sampler_equals_eager_on_cpu(model):
     and whole action step each compiled by inductor), returns the eager chunk, prefix included."""
     from uniwam_policy.inference import ActionSampler
 
-    cfg = model.cfg
-    tok = build_tokenizer(cfg.tokenizer).eval()
-    g = torch.Generator().manual_seed(9)
-    counts = {"manip": 1, "nav": 1}
-    frame = torch.rand(2, 3, *cfg.tokenizer.canvas_hw, generator=g) * 2 - 1
-    ids, tmask = model.text.tokenize(["pick up the cup", "go to the table"])
-    state, sv = torch.randn(2, cfg.model.state_dim, generator=g), torch.tensor([True, True])
-    noise = {s: torch.randn(n, cfg.model.horizon, STREAM_DIMS[s], generator=g) for s, n in counts.items()}
-    prefix = {s: torch.randn_like(v) for s, v in noise.items()}
+    tok, counts, inputs = _one_row_per_stream(model, 9, ["pick up the cup", "go to the table"], [True, True])
     fast = ActionSampler(model, tok, 10, mode="compilefull")
     assert fast.static_kv and fast.attn_impl == "sdpa"
     for P in (0, 3):
-        ref = ActionSampler(model, tok, 10)(counts, frame, ids, tmask, state, sv, noise, prefix, P)
-        out = fast(counts, frame, ids, tmask, state, sv, noise, prefix, P)
+        ref = ActionSampler(model, tok, 10)(counts, *inputs, P)
+        out = fast(counts, *inputs, P)
         for s in ref:
             torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
