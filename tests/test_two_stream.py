@@ -135,3 +135,27 @@ def test_nav_only_step_carries_the_arms_with_the_base():
             assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 0.01  # the arm rode along with the base
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("name", ["cobot_magic", "agibot_g2"])
+def test_manip_only_steps_bring_a_moving_base_to_rest(name):
+    """A chunk that ends at cruise speed, then arm-only steps (what the evaluator sends when it
+    drops a near-zero base chunk): the base brakes and stays, instead of going on at the last
+    commanded velocity."""
+    env = uniwam_sim.make("playground", embodiment=name, seed=0, observe_images=False)
+    try:
+        _, info = env.reset(seed=1)
+        nav = np.column_stack([0.02 * np.arange(1, 17), np.zeros(16), np.zeros(16)]).astype(np.float32)
+        _, _, _, _, info = env.step({"nav": nav})  # ends at about 0.3 m/s
+        stop_pose = info["base_pose"]
+        hold = np.tile(info["eef_cam"].reshape(20), (16, 1)).astype(np.float32)
+        poses = []
+        for _ in range(3):
+            _, _, _, _, info = env.step({"manip": hold})
+            poses.append(info["base_pose"])
+        braking = np.hypot(*se2.relative(stop_pose, poses[0])[:2])
+        assert braking < 0.12  # 0.3 m/s braked at 1 m/s^2: ~4.5 cm (it used to drive on ~0.34 m)
+        assert np.hypot(*se2.relative(poses[0], poses[2])[:2]) < 0.005  # then at rest
+        assert abs(se2.relative(poses[0], poses[2])[2]) < 0.01
+    finally:
+        env.close()

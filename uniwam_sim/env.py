@@ -445,6 +445,10 @@ class SimEnv(gym.Env):
                     self.controller.stop()
                 else:
                     self.controller.track(self.base_pose, nav[1][-1][1], nav[1][-1][1])  # hold the end pose
+            elif self.controller is not None:
+                # no nav chunk: the base is commanded to rest (not left at the last chunk's
+                # velocity, which the controller would otherwise go on writing every substep)
+                self.controller.stop()
             if arm_rows is not None:
                 targets, grips = arm_rows[min(k, len(arm_rows) - 1)]
                 if in_base:
