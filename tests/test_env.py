@@ -159,3 +159,34 @@ def test_room_has_five_target_categories_and_fine_mask(env):
     sample = nav_rc[:: max(1, len(nav_rc) // 400)]
     d = np.sqrt(((sample[:, None, :] - occ_rc[None, :, :]) ** 2).sum(-1)).min(1) * room.resolution
     assert d.min() >= room.robot_radius
+
+
+@pytest.mark.parametrize("name", ["cobot_magic", "agibot_g2"])
+def test_base_settles_on_a_step_reference_and_a_feasible_stop(name):
+    """Diff-drive and omni bases alike: a pose step is reached without ringing, and a stop
+    profile from cruise ends within a few cm of where it plans to stop (the omni base used to
+    overshoot a 0.3 m step by 0.27 m and ring)."""
+    env = uniwam_sim.make("playground", embodiment=name, seed=0, observe_images=False, cameras=())
+    try:
+        env.reset(seed=0)
+        p0 = env.base_pose.copy()
+        trace = []
+        env.tick_hooks.append(lambda e: trace.append(se2.relative(p0, e.base_pose)))
+        env.step({"nav": np.tile(np.float32([0.3, 0, 0]), (32, 1))})
+        xs = np.array(trace)
+        assert xs[:, 0].max() < 0.32 and abs(xs[-1, 0] - 0.3) < 0.01 and np.abs(xs[:, 1]).max() < 0.01
+        # cruise at 0.4 m/s, then decelerate at 0.8 m/s^2 (planned stop 0.087 m further on)
+        v = 0.4 / 15
+        env.step({"nav": np.float32([[v * (k + 1), 0, 0] for k in range(32)])})
+        sp, x, stop = 0.4, 0.0, []
+        for _ in range(32):
+            sp = max(0.0, sp - 0.8 / 15)
+            x += sp / 15
+            stop.append([x, 0, 0])
+        p1 = env.base_pose.copy()
+        xs2 = []
+        env.tick_hooks[-1] = lambda e: xs2.append(se2.relative(p1, e.base_pose)[0])
+        env.step({"nav": np.float32(stop)})
+        assert max(xs2) < x + 0.03 and abs(xs2[-1] - x) < 0.01
+    finally:
+        env.close()

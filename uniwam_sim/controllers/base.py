@@ -125,9 +125,12 @@ class BaseController:
         e = se2.relative(pose_now, ref_now)  # error, in the current body frame
         g = self.gains
         if self.spec.kind == "omni":
-            # Holonomic: feed-forward plus proportional feedback in the body frame.
-            ff = se2.relative(pose_now, ref_next)
-            self.desired = np.array([ff[0] / dt, ff[1] / dt, ff[2] / dt])
+            # Holonomic: the reference velocity rotated into the body frame, plus proportional
+            # feedback on the error. (Aiming straight at ref_next, a deadbeat gain of 1/dt, is
+            # underdamped against the acceleration limit: 0.3 m steps overshot by ~90 %.)
+            c, s_ = math.cos(e[2]), math.sin(e[2])
+            ff = np.array([c * d[0] - s_ * d[1], s_ * d[0] + c * d[1], d[2]]) / dt
+            self.desired = ff + np.array([g.kx * e[0], g.kx * e[1], g.kh * math.sin(e[2])])
             return
         vr = math.hypot(d[0], d[1]) / dt * (1.0 if d[0] >= 0 else -1.0)
         wr = d[2] / dt
