@@ -1,6 +1,7 @@
 """Websocket policy serving on loopback: openpi wire format, errors, timeouts, closed loop."""
 
 import socket
+import threading
 import time
 import urllib.request
 
@@ -98,6 +99,92 @@ def test_client_timeout_and_disconnect_raise_clearly():
         port = s.getsockname()[1]
     with pytest.raises(ConnectionError, match="cannot reach"):
         WebsocketPolicy(f"ws://127.0.0.1:{port}", connect_timeout_s=1)
+
+
+class _Echo(ZeroPolicy):
+    """Tags each action with the request's ``"i"``, so a reply can be matched to its request."""
+
+    def infer(self, obs):
+        return super().infer(obs) | {"i": int(obs["i"])}
+
+
+def test_late_metadata_is_dropped_not_read_as_the_next_reply():
+    made = []
+
+    def factory():  # the reconnect's policy loads slowly: metadata 0.8 s late for a 0.3 s connect timeout
+        made.append(1)
+        if len(made) == 2:
+            time.sleep(0.8)
+        return _Echo()
+
+    srv = PolicyServer(factory, port=0).start()
+    try:
+        pol = WebsocketPolicy(f"ws://127.0.0.1:{srv.port}", connect_timeout_s=0.3)
+        pol.close()
+        with pytest.raises(ConnectionError) as err:
+            pol.infer({"i": 1})
+        time.sleep(0.8)  # the late metadata has been sent on the dropped socket by now
+        assert pol.infer({"i": 2}).get("i") == 2  # not the metadata ...
+        assert pol.infer({"i": 3}).get("i") == 3  # ... nor the previous reply
+        pol.reset()
+        assert "sent no metadata within 0.3 s" in str(err.value)
+    finally:
+        srv.stop()
+
+
+def test_failing_factory_and_bad_handshake_raise_connection_error():
+    def factory():
+        raise RuntimeError("no checkpoint at /ckpt/missing")
+
+    srv = PolicyServer(factory, port=0).start()
+    try:
+        with pytest.raises(ConnectionError, match="refused the connection:\nRuntimeError: no checkpoint at /ckpt/missing"):
+            WebsocketPolicy(f"ws://127.0.0.1:{srv.port}", connect_timeout_s=2)
+        with pytest.raises(ConnectionError, match="cannot reach"):  # /healthz answers 200, not a websocket upgrade
+            WebsocketPolicy(f"ws://127.0.0.1:{srv.port}/healthz", connect_timeout_s=2)
+    finally:
+        srv.stop()
+
+
+class _BadAction(ZeroPolicy):
+    def infer(self, obs):
+        return {"nav": np.array([object()])} if "bad" in obs else super().infer(obs)
+
+
+def test_unserialisable_action_is_an_error_reply_and_the_connection_stays_usable():
+    srv = PolicyServer(_BadAction, port=0).start()
+    try:
+        pol = WebsocketPolicy(f"ws://127.0.0.1:{srv.port}")
+        ws = pol._ws
+        with pytest.raises(RuntimeError, match="TypeError: cannot send arrays of dtype object"):
+            pol.infer({"bad": 1})
+        assert pol.infer({"state": np.zeros(2)})["nav"].shape == (32, 3)
+        assert pol._ws is ws  # same connection, not a reconnect
+    finally:
+        srv.stop()
+
+
+def test_first_frame_must_be_metadata_and_reset_reply_must_be_ok():
+    from websockets.sync.server import serve
+
+    def handler(ws):  # not a PolicyServer: a list for metadata on /list, an action for every reply
+        ws.send(packb([1, 2]) if ws.request.path == "/list" else packb({"name": "raw"}))
+        for _ in ws:
+            ws.send(packb({"nav": np.zeros((1, 3), np.float32)}))
+
+    srv = serve(handler, "127.0.0.1", 0)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        uri = f"ws://127.0.0.1:{srv.socket.getsockname()[1]}"
+        with pytest.raises(ConnectionError, match="sent list .* expected the metadata dict"):
+            WebsocketPolicy(uri + "/list", connect_timeout_s=2)
+        pol = WebsocketPolicy(uri, connect_timeout_s=2)
+        assert pol.metadata["name"] == "raw"
+        with pytest.raises(ConnectionError, match="answered reset with .*expected \\{'ok': True\\}"):
+            pol.reset()
+        assert pol._ws is None
+    finally:
+        srv.shutdown()
 
 
 def test_expert_over_websocket_matches_in_process(tmp_path):

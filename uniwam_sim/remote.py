@@ -7,7 +7,8 @@ On connect the server sends the policy metadata; then each observation dict gets
 back (``"nav"`` / ``"manip"`` chunks plus ``"server_timing"``). An error is answered with a text
 frame holding the message, which openpi's client raises as ``RuntimeError``. ``GET /healthz``
 answers 200. uniwam-sim adds one control message: ``{"__control__": "reset"}`` resets the
-connection's policy and is answered ``{"ok": True}``.
+connection's policy and is answered ``{"ok": True}``. If the server cannot create the connection's
+policy it sends the error text frame in place of the metadata and closes (code 1011).
 """
 
 from __future__ import annotations
@@ -63,7 +64,8 @@ class WebsocketPolicy:
 
     ``timeout_s`` bounds each reply; a timeout raises ``TimeoutError`` and a lost connection
     ``ConnectionError`` (the evaluator fails that episode and goes on; the next ``reset``
-    reconnects).
+    reconnects). ``connect_timeout_s`` bounds the handshake and, separately, the metadata; any
+    connect failure (unreachable, refused, no or bad metadata) raises ``ConnectionError``.
     """
 
     def __init__(self, uri: str, timeout_s: float = 30.0, connect_timeout_s: float = 10.0):
@@ -73,15 +75,41 @@ class WebsocketPolicy:
         self._connect()
 
     def _connect(self) -> None:
+        """Connect and read the metadata. On any failure the socket is closed and ``_ws`` left
+        ``None``: a half-open socket would later hand its late metadata frame to ``_call`` as a
+        reply, and every reply after it would answer the previous request."""
+        from websockets.exceptions import ConnectionClosed, InvalidHandshake
         from websockets.sync.client import connect
 
         try:
-            # Entered as a context manager (websockets >= 17.1 wants that); closed in close().
-            self._ws = connect(self.uri, compression=None, max_size=None, open_timeout=self.connect_timeout_s).__enter__()
-            meta = unpackb(self._ws.recv(timeout=self.connect_timeout_s))
-        except (OSError, TimeoutError) as e:
-            raise ConnectionError(f"cannot reach policy server {self.uri}: {e}") from e
-        self.metadata = {"name": self.uri, "interface": "pose", "streams": ["nav"]} | dict(meta)
+            try:
+                # Entered as a context manager (websockets >= 17.1 wants that); closed in close().
+                self._ws = connect(self.uri, compression=None, max_size=None,
+                                   open_timeout=self.connect_timeout_s).__enter__()
+            except (OSError, InvalidHandshake) as e:  # OSError includes TimeoutError
+                raise ConnectionError(f"cannot reach policy server {self.uri}: {e}") from e
+            try:
+                first = self._ws.recv(timeout=self.connect_timeout_s)
+            except TimeoutError as e:
+                raise ConnectionError(f"policy server {self.uri} sent no metadata within "
+                                      f"{self.connect_timeout_s} s") from e
+            except ConnectionClosed as e:
+                raise ConnectionError(f"policy server {self.uri} closed the connection before sending "
+                                      f"its metadata: {e}") from e
+            if isinstance(first, str):
+                raise ConnectionError(f"policy server {self.uri} refused the connection:\n{first}")
+            try:
+                meta = unpackb(first)
+            except Exception as e:
+                raise ConnectionError(f"policy server {self.uri} sent an undecodable first frame "
+                                      f"({len(first)} bytes): {e}") from e
+            if not isinstance(meta, dict):
+                raise ConnectionError(f"policy server {self.uri} sent {type(meta).__name__} {meta!r:.200} "
+                                      f"as its first frame; expected the metadata dict")
+        except BaseException:
+            self.close()
+            raise
+        self.metadata = {"name": self.uri, "interface": "pose", "streams": ["nav"]} | meta
 
     def _call(self, msg: dict) -> dict:
         from websockets.exceptions import ConnectionClosed
@@ -102,7 +130,11 @@ class WebsocketPolicy:
         return unpackb(reply)
 
     def reset(self) -> None:
-        self._call({"__control__": "reset"})
+        reply = self._call({"__control__": "reset"})
+        if not (isinstance(reply, dict) and set(reply) == {"ok"} and reply["ok"] is True):
+            self.close()  # not the server's reset reply: the connection can no longer be trusted
+            raise ConnectionError(f"policy server {self.uri} answered reset with {reply!r:.200}; "
+                                  f"expected {{'ok': True}}")
 
     def infer(self, obs: dict) -> dict:
         action = self._call(obs)
@@ -121,8 +153,10 @@ class PolicyServer:
     """Serves policies over websocket; every connection gets its own policy from ``factory``.
 
     Binds loopback by default and caps incoming messages at ``max_message_bytes``. A malformed
-    frame is answered with an error text frame and the connection stays open; other
-    connections are unaffected (one thread per connection).
+    frame, or a policy error or unserialisable action, is answered with an error text frame and
+    the connection stays open; if ``factory`` fails, the error text is sent in place of the
+    metadata and the connection closed. Other connections are unaffected (one thread per
+    connection).
     """
 
     def __init__(self, factory: Callable[[], Any], host: str = "127.0.0.1", port: int = 8000,
@@ -141,10 +175,16 @@ class PolicyServer:
     def _handle(self, ws) -> None:
         from websockets.exceptions import ConnectionClosed
 
-        policy = self.factory()
-        meta = dict(policy.metadata)
         try:
-            ws.send(packb(meta))
+            try:
+                policy = self.factory()
+                meta = packb(dict(policy.metadata))
+            except Exception as e:  # tell the client why, instead of a bare 1011 close
+                log.exception("cannot create a policy for %s", ws.remote_address)
+                ws.send(f"{type(e).__name__}: {e}")
+                ws.close(1011, "policy factory failed")
+                return
+            ws.send(meta)
             while True:
                 frame = ws.recv()
                 t0 = time.perf_counter()
@@ -159,14 +199,15 @@ class PolicyServer:
                         ws.send(packb({"ok": True}))
                         continue
                     action = dict(policy.infer(msg))
+                    action["server_timing"] = {"infer_ms": 1000.0 * (time.perf_counter() - t0)}
+                    reply = packb(action)  # inside the try: an unserialisable action is an error reply
                 except ConnectionClosed:
                     raise
                 except Exception as e:  # reply with the error and keep serving
                     log.warning("bad request from %s: %s", ws.remote_address, e)
                     ws.send(f"{type(e).__name__}: {e}")
                     continue
-                action["server_timing"] = {"infer_ms": 1000.0 * (time.perf_counter() - t0)}
-                ws.send(packb(action))
+                ws.send(reply)
         except ConnectionClosed:
             pass
 
