@@ -262,3 +262,26 @@ def test_a_non_eager_policy_mode_never_resumes_eager_episodes(tmp_path):
     compiled = _Resume(EvalConfig(policy=SHIPPED, policy_mode="compilefull"), tmp_path)
     assert eager.dir != compiled.dir
     assert _Resume(EvalConfig(policy=SHIPPED, policy_mode="eager"), tmp_path).dir == eager.dir
+
+
+def test_a_policy_that_cannot_reconnect_at_reset_fails_that_episode_only():
+    """A remote policy reconnects in reset(); a server down at that moment ends that episode
+    with its reason (the evaluation goes on), as a failure inside infer() does."""
+    import uniwam_sim
+    from uniwam_sim.evaluate import run_episode
+
+    class Unreachable:
+        metadata = {"name": "unreachable", "interface": "pose"}
+
+        def reset(self):
+            raise ConnectionError("cannot reach policy server ws://127.0.0.1:9")
+
+        def infer(self, obs):  # never reached
+            raise AssertionError("infer after a failed reset")
+
+    env = uniwam_sim.make("map-nav", embodiment="cobot_magic", seed=0, observe_images=False)
+    try:
+        rec = run_episode(env, Unreachable(), 0, 0)
+    finally:
+        env.close()
+    assert rec["stop_reason"].startswith("policy_error: ConnectionError: cannot reach") and rec["chunks"] == 0

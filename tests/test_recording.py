@@ -385,3 +385,47 @@ def test_strided_views_are_encoded_as_their_pixels(tmp_path):
     msgs = read_episode(path)["topics"]["/camera/cam/image"]
     for (_, m), v in zip(msgs, views.values(), strict=True):
         np.testing.assert_array_equal(m["image"], v)
+
+
+def test_abandon_keeps_only_the_tmp(tmp_path):
+    path = tmp_path / "ep.mcap"
+    w = EpisodeWriter(path)
+    for i in range(3):
+        w.json("/state", i, {"i": i})
+    w.abandon()
+    w.abandon()  # idempotent, and close() after it renames nothing
+    w.close()
+    assert sorted(os.listdir(tmp_path)) == ["ep.mcap.tmp"]
+    assert recover(tmp_path / "ep.mcap.tmp") == 3
+
+
+@pytest.mark.parametrize("error", [KeyboardInterrupt, RuntimeError])
+def test_evaluation_episode_that_raises_leaves_no_final_mcap(tmp_path, monkeypatch, error):
+    """An episode cut off mid-way (Ctrl-C, a policy server's RuntimeError) is not renamed to its
+    final name: only the .tmp stays, which recover() rescues."""
+    import uniwam_sim.evaluate as ev
+    import uniwam_sim.policies as policies
+
+    real_resolve = policies.resolve
+
+    def failing_policy(*a, **kw):
+        policy, calls = real_resolve(*a, **kw), []
+        real_infer = policy.infer
+
+        def infer(obs):
+            calls.append(1)
+            if len(calls) == 2:  # after one executed chunk
+                raise error("policy server went away")
+            return real_infer(obs)
+
+        policy.infer = infer
+        return policy
+
+    monkeypatch.setattr(policies, "resolve", failing_policy)
+    with pytest.raises(error, match="went away"):
+        ev.evaluate(ev.EvalConfig(policy="zero", episodes=1, seed=3, record=True, video_episodes=()), tmp_path,
+                    progress=False)
+    episodes = tmp_path / "episodes"
+    assert sorted(os.listdir(episodes)) == ["episode_0000.mcap.tmp"]
+    assert recover(episodes / "episode_0000.mcap.tmp") > 0  # the partial episode is still rescuable
+    assert len(read_episode(episodes / "episode_0000.mcap")["topics"]["/camera/nav/image"]) > 1

@@ -80,10 +80,13 @@ def run_episode(env, policy, index: int, seed: int, *, on_tick: Callable | None 
     interface = policy.metadata.get("interface", "pose")
     options = {"initial_config": initial_config} if initial_config else None
     obs, info = env.reset(seed=seed, options=options)
-    policy.reset()
+    near_zero, chunks, reason = 0, 0, None
+    try:  # a remote policy reconnects here: a server that is down fails this episode only
+        policy.reset()
+    except (ConnectionError, TimeoutError, OSError) as e:
+        reason = f"policy_error: {type(e).__name__}: {e}"
     if on_tick is not None:
         on_tick(env)
-    near_zero, chunks, reason = 0, 0, None
     stop_after = False  # primitive interfaces: this chunk holds a stop token after its first code
     aux_trace = []  # the policy's first-step auxiliary predictions per chunk, when it gives any
     t0 = time.perf_counter()
@@ -95,7 +98,7 @@ def run_episode(env, policy, index: int, seed: int, *, on_tick: Callable | None 
     # that rule, so a chunk suppressed here is one that would count toward a MAP-Bench stop.
     # MAP navigation follows the MAP-Bench stop rule.
     manip_task = "manip" in getattr(env, "streams", ("nav",))
-    while True:
+    while reason is None:
         t = time.perf_counter()
         try:
             action = policy.infer(obs)
@@ -258,12 +261,15 @@ def _worker_run(job: tuple[int, str | None, dict | None]) -> dict:
 
         hooks.append(EpisodeRecorderHook(Path(out_dir) / "episodes" / f"episode_{index:04d}.mcap", env, policy))
     env.tick_hooks[:] = hooks
+    ended = False
     try:
         rec = run_episode(env, policy, index, episode_seed(cfg.seed, index), initial_config=init,
                           on_tick=(lambda e: [h(e) for h in hooks]) if hooks else None)
+        ended = True
     finally:
+        # an episode that raised is not finalised: its recording stays a .tmp (recording.recover)
         for h in hooks:
-            h.close()
+            (h.close if ended else getattr(h, "abandon", h.close))()
         env.tick_hooks[:] = []
     return rec
 

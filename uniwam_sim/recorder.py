@@ -3,7 +3,9 @@
 Every tick writes each camera as ``foxglove.CompressedImage`` and the world->base and
 base->camera transforms as ``foxglove.FrameTransform``; each executed chunk goes to the JSON
 channel ``/action`` and per-tick labels (base pose, MAP, errors) to ``/labels``. The file is
-written under a temporary name and renamed when the episode ends (see :mod:`.recording`).
+written under a temporary name and renamed when the episode ends (:meth:`close`); an episode that
+raises is :meth:`abandon`-ed instead: only ``<name>.mcap.tmp`` is left, for
+:func:`.recording.recover`, so a final name always holds a whole episode (see :mod:`.recording`).
 """
 
 from __future__ import annotations
@@ -65,4 +67,9 @@ class EpisodeRecorderHook:
                                                        "head_error_rad": info["head_error_rad"]})))
 
     def close(self) -> None:
+        """The episode ended: finish the file and rename it to its final name."""
         self.writer.close()
+
+    def abandon(self) -> None:
+        """The episode raised: keep the partial recording as ``.tmp`` only (never the final name)."""
+        self.writer.abandon()

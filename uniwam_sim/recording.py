@@ -414,8 +414,10 @@ class EpisodeWriter:
         os.replace(self.tmp_path, self.path)
         _fsync_dir(self.path)
 
-    def _abandon(self) -> None:
-        """Leave the ``.tmp`` behind for :func:`recover`, with the pending chunk written."""
+    def abandon(self) -> None:
+        """End an episode that failed: write the pending chunk, fsync and close, but leave the
+        ``.tmp`` behind for :func:`recover` and rename nothing (what an exception in the ``with``
+        block does). On a closed writer it does nothing."""
         if self._closed:
             return
         self._closed = True
@@ -435,7 +437,7 @@ class EpisodeWriter:
         if exc_type is None:
             self.close()
         else:
-            self._abandon()
+            self.abandon()
 
 
 # --- reading ---
