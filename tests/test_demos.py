@@ -86,8 +86,9 @@ def test_export_npz_contract(demo_dir, tmp_path):
     assert [f.name for f in files] == ["single-tray_0_00000.manip.npz"]  # a fixed robot: no nav episode
     ep = dict(np.load(files[0], allow_pickle=False))
     ep = {k: (str(v) if v.dtype.kind == "U" else v) for k, v in ep.items()}
-    validate_episode(ep)
+    validate_episode(ep)  # extra keys (success) are accepted
     assert ep["eef"].shape[1] == 20 and ep["active"].any() and ep["stream"] == "manip"
+    assert ep["success"].shape == () and bool(ep["success"]) is True  # the manifest row's
     # The canvas: main view on top, the single wrist camera as a full-width panel below.
     from uniwam_policy.data import obs_canvas
 

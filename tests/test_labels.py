@@ -110,3 +110,42 @@ def test_dino_scorer_scores_patches_and_skips_points_behind_the_camera(tmp_path)
     assert out[1, 0] == pytest.approx(-1.0) and out[1, 1] == pytest.approx(-1.0)  # background
     with pytest.raises(LabelError, match="does not exist"):
         DinoPrototypeScorer(str(tmp_path / "missing.pt"), str(tmp_path / "proto.npz"))
+
+
+def test_labels_cut_off_before_their_report_are_not_accepted(tmp_path, monkeypatch):
+    """A label-eef run killed after writing the new labels but before their report must not pass
+    the completeness check (the old report describes the old labels: same episode sha256)."""
+    import json
+
+    import uniwam_sim.datagen.labels as labels
+    from uniwam_sim.datagen.demos import record_episode
+    from uniwam_sim.datagen.export import ExportError, episode_arrays
+    from uniwam_sim.fileio import sha256_file
+
+    mcap = tmp_path / "episodes" / "ep.mcap"
+    mcap.parent.mkdir()
+    record_episode("single-tray", 3, mcap, image_size=(64, 48), max_ticks=40)
+    row = {"id": "ep", "path": "episodes/ep.mcap", "sha256": sha256_file(mcap), "success": True}
+    (tmp_path / "manifest.jsonl").write_text(json.dumps(row) + "\n")
+    lab, rep = tmp_path / "episodes" / "ep.labels.npz", tmp_path / "episodes" / "ep.labels_report.json"
+
+    labels.label_episode(mcap)
+    assert labels.check_complete(tmp_path) == []
+    assert json.loads(rep.read_text())["labels_sha256"] == sha256_file(lab)
+    old_report, old_labels = rep.read_text(), sha256_file(lab)
+
+    def killed(*_a, **_kw):
+        raise KeyboardInterrupt  # the process dies between the two writes
+
+    monkeypatch.setattr(labels, "write_text_atomic", killed)
+    with pytest.raises(KeyboardInterrupt):
+        labels.label_episode(mcap, LabelParams(eta_in=0.95, eta_out=0.9))
+    assert sha256_file(lab) != old_labels and rep.read_text() == old_report  # new labels, old report
+    assert sorted(p.name for p in lab.parent.iterdir()) == ["ep.labels.npz", "ep.labels_report.json", "ep.mcap"]
+    assert labels.check_complete(tmp_path) == ["ep"]
+    with pytest.raises(ExportError, match="not the labels file its report"):
+        episode_arrays(mcap, sha256=row["sha256"], compose=False)
+
+    monkeypatch.undo()
+    labels.label_episode(mcap)  # a complete rerun makes them consistent again
+    assert labels.check_complete(tmp_path) == []

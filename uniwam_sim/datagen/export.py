@@ -19,6 +19,11 @@
 - ``<id>.windows.json``: the windows of both streams (:func:`.windows.split_windows`, horizon 16,
   stride 1).
 
+Both npz files carry ``success`` (0-d bool, the manifest row's): failed demos are exported too,
+flagged. After the export, files of those three names whose ``<id>`` is no longer in the manifest
+(an episode dropped by a re-record) are deleted, with a warning that counts them; other files in
+the folder are never touched.
+
 A ``<id>.npz`` left by the exporter before the two-stream names is deleted (it would be read as a
 duplicate). Episodes recorded before wrist cameras (format 1) are refused with the advice to
 rerun ``demos`` (see :mod:`.demos`); labels must belong to the current recording (sha256).
@@ -37,18 +42,20 @@ Parquet needs ``pyarrow`` (not a dependency of uniwam-sim: install it to export)
 from __future__ import annotations
 
 import json
+import logging
 import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import UniwamError
-from ..fileio import process_map
+from ..fileio import process_map, sha256_file, write_text_atomic
 from .windows import WindowRule, split_windows
 
 __all__ = ["ExportError", "Recording", "episode_arrays", "export_lerobot", "export_npz"]
 
 FPS = 15
+log = logging.getLogger(__name__)
 
 
 class ExportError(UniwamError, ValueError):
@@ -120,8 +127,12 @@ def _labels(rec: Recording, sha256: str | None) -> dict:
     hint = f"run uniwam-sim label-eef --data {rec.path.parent.parent} first"
     if not lab.exists():
         raise ExportError(f"{rec.path.name} has no labels; {hint}")
-    if sha256 is not None and (not rep.exists() or json.loads(rep.read_text()).get("episode_sha256") != sha256):
-        raise ExportError(f"the labels of {rec.path.name} belong to another recording of it; {hint}")
+    if sha256 is not None:
+        r = json.loads(rep.read_text()) if rep.exists() else {}
+        if r.get("episode_sha256") != sha256:
+            raise ExportError(f"the labels of {rec.path.name} belong to another recording of it; {hint}")
+        if r.get("labels_sha256") != sha256_file(lab):  # a label-eef run cut off between labels and report
+            raise ExportError(f"{lab.name} is not the labels file its report {rep.name} describes; {hint}")
     with np.load(lab) as z:
         return {"tracks": z["tracks"], "track_vis": z["track_vis"]}
 
@@ -199,34 +210,60 @@ def _export_row(job: tuple[Path, Path, dict, tuple[int, int] | None]) -> list[Pa
     """(data_dir, out_dir, manifest row, canvas_hw) -> the episode's ``.manip.npz`` (+ ``.nav.npz``);
     writes its ``.windows.json`` too."""
     data_dir, out_dir, row, canvas_hw = job
+    if not isinstance(row.get("success"), bool):
+        raise ExportError(f"manifest row {row.get('id')!r}: success must be true or false, got {row.get('success')!r}")
+    success = np.array(row["success"])  # 0-d bool: failed demos stay distinguishable after export
     a = episode_arrays(data_dir / row["path"], canvas_hw, sha256=row.get("sha256"))
     ep = {k: a[k] for k in ("frames", "eef", "arm_mask", "tracks", "track_vis", "state", "instruction", "active",
                             "T_base_cam")}
-    ep["stream"] = "manip"
+    ep["stream"], ep["success"] = "manip", success
     (out_dir / f"{row['id']}.npz").unlink(missing_ok=True)  # the single-stream name of earlier exports
     p = out_dir / f"{row['id']}.manip.npz"
     _save(p, ep)
     paths = [p]
     nav_p = out_dir / f"{row['id']}.nav.npz"
     if a["nav"] is not None:
-        _save(nav_p, a["nav"])
+        _save(nav_p, a["nav"] | {"success": success})
         paths.append(nav_p)
     else:
         nav_p.unlink(missing_ok=True)
-    (out_dir / f"{row['id']}.windows.json").write_text(json.dumps(a["windows"]))
+    write_text_atomic(out_dir / f"{row['id']}.windows.json", json.dumps(a["windows"]))
     return paths
+
+
+_OWN_SUFFIXES = (".manip.npz", ".nav.npz", ".windows.json")  # the files _export_row names after an id
+
+
+def _remove_stale(out_dir: Path, ids: set[str]) -> list[Path]:
+    """Delete this exporter's files (``<id>.manip.npz``, ``<id>.nav.npz``, ``<id>.windows.json``) whose
+    ``<id>`` is not in ``ids``: episodes dropped from the manifest since an earlier export, which
+    ``from_directory`` would otherwise still train on. Any other file is left alone."""
+    stale = []
+    for p in sorted(out_dir.iterdir()):
+        suffix = next((x for x in _OWN_SUFFIXES if p.name.endswith(x)), None)
+        if suffix and not p.name.startswith(".") and p.is_file() and p.name[: -len(suffix)] not in ids:
+            p.unlink()
+            stale.append(p)
+    return stale
 
 
 def export_npz(data_dir, out_dir, canvas_hw: tuple[int, int] | None = None, workers: int = 1) -> list[Path]:
     """Write the npz episodes of every manifest row (see the module docstring); returns their
-    paths, in manifest order. ``workers`` > 1 exports episodes in that many processes (canvas
-    composition and compression are CPU-bound, several seconds per mobile episode)."""
+    paths, in manifest order, and removes the files of episodes no longer in the manifest.
+    ``workers`` > 1 exports episodes in that many processes (canvas composition and compression
+    are CPU-bound, several seconds per mobile episode)."""
     if not isinstance(workers, int) or workers < 1:  # before anything is made
         raise ExportError(f"workers must be an int >= 1; got {workers!r}")
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(data_dir, out_dir, row, canvas_hw) for row in _rows(data_dir)]
-    return [p for paths in process_map(_export_row, jobs, workers) for p in paths]
+    rows = _rows(data_dir)
+    jobs = [(data_dir, out_dir, row, canvas_hw) for row in rows]
+    paths = [p for ps in process_map(_export_row, jobs, workers) for p in ps]
+    stale = _remove_stale(out_dir, {r["id"] for r in rows})
+    if stale:
+        log.warning("export npz: removed %d stale file(s) in %s of episodes no longer in %s: %s", len(stale), out_dir,
+                    data_dir / "manifest.jsonl", ", ".join(p.name for p in stale))
+    return paths
 
 
 def _video_key(rec: Recording, role: str) -> str:

@@ -15,13 +15,16 @@ shorter than ``n_run`` removed. Quality codes: 1 visible, 2 valid but occluded, 
 
 Alg. 3 (:func:`label_dataset`): all episodes in parallel, the calibration resolved from the
 registry and checked against the digest recorded in the episode, ``<id>.labels.npz`` and a
-``<id>.labels_report.json`` (with the labelled MCAP's sha256) beside each episode, then a final
-check that every manifest episode has complete labels of its current recording.
+``<id>.labels_report.json`` (with the labelled MCAP's sha256 and the labels file's own) beside each
+episode, then a final check that every manifest episode has complete labels of its current
+recording. Both files are written atomically, the report last: a run killed between the two
+leaves labels whose sha256 is not the report's, which the check rejects.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,6 +34,7 @@ import numpy as np
 from .. import geometry as geo
 from ..calibration import Calibration, calibration
 from ..errors import UniwamError
+from ..fileio import sha256_file, write_text_atomic
 
 __all__ = [
     "DinoPrototypeScorer", "LabelError", "LabelParams", "SegmentationScorer", "calibrated_geometry", "fill_gaps",
@@ -296,20 +300,25 @@ def label_episode(path, params: LabelParams = LabelParams(), scorer=None, op_mas
         tracks[:, 2 * i + 1] = g["uv_vis"][:, i, 1] / H
         track_vis[:, i] = v["quality"][:, i]
     stem = path.with_suffix("")
-    np.savez_compressed(f"{stem}.labels.npz", uv_j6=g["uv_j6"].astype(np.float32), uv_vis=g["uv_vis"].astype(np.float32),
-                        valid=g["valid"], visible=v["z"], score=v["score"].astype(np.float32), quality=v["quality"],
-                        tracks=tracks, track_vis=track_vis)
-    from ..fileio import sha256_file
-
+    lab = Path(f"{stem}.labels.npz")
+    tmp = lab.with_name(lab.name + ".tmp")
+    with open(tmp, "wb") as f:  # a file object: savez would append ".npz" to the name
+        np.savez_compressed(f, uv_j6=g["uv_j6"].astype(np.float32), uv_vis=g["uv_vis"].astype(np.float32),
+                            valid=g["valid"], visible=v["z"], score=v["score"].astype(np.float32), quality=v["quality"],
+                            tracks=tracks, track_vis=track_vis)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, lab)
     report = {
-        "episode": path.name, "episode_sha256": sha256_file(path), "frames": T, "arms": meta["arms"], "scorer": scorer.name, "params": asdict(params),
+        "episode": path.name, "episode_sha256": sha256_file(path), "labels_sha256": sha256_file(lab),
+        "frames": T, "arms": meta["arms"], "scorer": scorer.name, "params": asdict(params),
         "calibration": prov, "o_vis_flange": [o.tolist() for o in o_vis],
         "per_arm": {arm: {"valid": int(g["valid"][:, i].sum()), "visible": int(v["z"][:, i].sum()),
                           "occluded": int(((v["quality"][:, i]) == 2).sum()), "invalid": int((v["quality"][:, i] == 0).sum())}
                     for i, arm in enumerate(meta["arms"])},
         "complete": True,
     }
-    Path(f"{stem}.labels_report.json").write_text(json.dumps(report, indent=1))
+    write_text_atomic(f"{stem}.labels_report.json", json.dumps(report, indent=1))  # last: it vouches for the labels
     return report
 
 
@@ -336,6 +345,9 @@ def check_complete(data_dir) -> list[str]:
             continue
         r = json.loads(rep.read_text())
         if "sha256" in row and r.get("episode_sha256") != row["sha256"]:  # labels of another recording
+            bad.append(row["id"])
+            continue
+        if r.get("labels_sha256") != sha256_file(lab):  # not the labels this report describes (or a pre-hash report)
             bad.append(row["id"])
             continue
         with np.load(lab) as z:
@@ -373,7 +385,7 @@ def label_dataset(data_dir, params: LabelParams = LabelParams(), workers: int = 
     bar.close()
     missing = check_complete(data_dir)
     summary = {"episodes": len(rows), "errors": errors, "incomplete": missing}
-    (data_dir / "labels_summary_report.json").write_text(json.dumps(summary, indent=1))
+    write_text_atomic(data_dir / "labels_summary_report.json", json.dumps(summary, indent=1))
     if errors or missing:
         raise LabelError(f"labels incomplete for {len(missing)} of {len(rows)} episodes; errors: {errors}")
     return summary
