@@ -91,6 +91,7 @@ __all__ = [
     "se2_relative",
     "nav_velocities",
     "eef_change_frame",
+    "episode_id_of",
     "CONTROL_HZ",
 ]
 
@@ -168,6 +169,7 @@ class _DirSource:
         if not self.files:
             raise ValueError(f"no *.npz episodes under {path!r}")
         self.name, self.weight = os.path.basename(os.path.normpath(path)), weight
+        self.root = path
         self._cache: dict[int, Episode] = {}
 
     def __len__(self) -> int:
@@ -177,11 +179,23 @@ class _DirSource:
         if i not in self._cache:
             with np.load(self.files[i], allow_pickle=False) as z:
                 ep = {k: z[k] for k in z.files}
-            for k in ("stream", "instruction"):
+            for k in ("stream", "instruction", "episode_id"):
                 if k in ep:
                     ep[k] = str(ep[k])
+            ep.setdefault("episode_id", episode_id_of(self.files[i], self.root))
             self._cache[i] = validate_episode(ep)
         return self._cache[i]
+
+
+def episode_id_of(file: str, root: str) -> str:
+    """The trajectory id of an npz episode file: its path below ``root`` without the stream
+    suffix, so ``task/000003.nav.npz`` and ``task/000003.manip.npz`` (the two streams the demo
+    export writes for one mobile-manipulation trajectory) share the id ``task/000003``."""
+    rel = os.path.relpath(file, root)
+    for suffix in (".nav.npz", ".manip.npz", ".npz"):
+        if rel.endswith(suffix):
+            return rel[: -len(suffix)]
+    return rel
 
 
 def from_directory(path: str, weight: float = 1.0) -> EpisodeSource:
@@ -213,6 +227,10 @@ class Window:
     valid: np.ndarray  # (H, dim) bool
     state: np.ndarray  # (S,) float32
     instruction: str
+    # joint sampling of a paired trajectory: the other stream's raw targets and validity at
+    # the same start frame (H, dim_other); None for a window of one stream only
+    partner_target: np.ndarray | None = None
+    partner_valid: np.ndarray | None = None
 
 
 def _frame_idx(t: int, T: int, cfg: UniWAMConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -308,14 +326,23 @@ def window_targets(ep: Episode, t: int, H: int,
     return np.concatenate([act, aux], -1), np.concatenate([v_act, v_aux], -1)
 
 
-def make_window(ep: Episode, t: int, cfg: UniWAMConfig) -> Window:
+def make_window(ep: Episode, t: int, cfg: UniWAMConfig, partner: Episode | None = None) -> Window:
+    """The window of ``ep`` starting at frame ``t``; ``partner`` (the other stream's episode of
+    the same trajectory, frame-aligned) adds its targets at ``t`` (joint sampling)."""
     T = ep["frames"].shape[0]
     if not 0 <= t < T:
         raise ValueError(f"window start {t} outside episode of length {T}")
     fi, lat_ok = _frame_idx(t, T, cfg)
-    tgt, val = window_targets(ep, t, cfg.model.horizon, cfg)
+    H = cfg.model.horizon
+    tgt, val = window_targets(ep, t, H, cfg)
+    p_tgt = p_val = None
+    if partner is not None:
+        if partner["stream"] == ep["stream"] or partner["frames"].shape[0] != T:
+            raise ValueError(f"a partner episode must be the other stream with the same {T} frames; "
+                             f"got stream {partner['stream']!r} with {partner['frames'].shape[0]}")
+        p_tgt, p_val = window_targets(partner, t, H, cfg)
     return Window(ep["stream"], ep["frames"][fi], lat_ok, tgt, val,
-                  np.asarray(ep["state"][t], np.float32), str(ep.get("instruction", "")))
+                  np.asarray(ep["state"][t], np.float32), str(ep.get("instruction", "")), p_tgt, p_val)
 
 
 # --------------------------------------------------------------------------------------------
@@ -438,6 +465,19 @@ def collate(windows: Sequence[Window], cfg: UniWAMConfig, stats: NormStats) -> d
         else:
             out[f"target_{s}"] = torch.zeros(0, H, lay.dim(s))
             out[f"valid_{s}"] = torch.zeros(0, H, lay.dim(s), dtype=torch.bool)
+    if lay.joint and any(w.partner_target is not None for w in rows):
+        # rows of the joint-vector layouts carry the other stream's targets of their
+        # trajectory where joint sampling paired them (zeros / invalid elsewhere)
+        for s in pack_order():
+            o = next(g for g in pack_order() if g != s)
+            tgt = np.zeros((len(by[s]), H, lay.dim(o)), np.float32)
+            val = np.zeros((len(by[s]), H, lay.dim(o)), bool)
+            for i, w in enumerate(by[s]):
+                if w.partner_target is not None:
+                    val[i] = w.partner_valid
+                    tgt[i] = np.where(w.partner_valid, np.clip(stats.norm(o, w.partner_target), -5, 5), 0.0)
+            out[f"partner_target_{s}"] = torch.from_numpy(tgt)
+            out[f"partner_valid_{s}"] = torch.from_numpy(val)
     return out
 
 
@@ -648,13 +688,21 @@ _SYNTH_T_BASE_CAM = _synthetic_T_base_cam()
 
 
 def synthetic_episodes(n_nav: int = 4, n_manip: int = 4, T: int = 48, seed: int = 0,
-                       hw: tuple[int, int] = (320, 384)) -> list[Episode]:
-    """Deterministic synthetic episodes of both streams (see ``_nav_episode``/``_manip_episode``)."""
+                       hw: tuple[int, int] = (320, 384), paired: bool = False) -> list[Episode]:
+    """Deterministic synthetic episodes of both streams (see ``_nav_episode``/``_manip_episode``).
+
+    ``paired``: nav episode i and manip episode i share ``episode_id`` ``syn<i>``, standing in for
+    the two streams of one mobile-manipulation trajectory (needs ``n_nav == n_manip``)."""
     if T < 2:
         raise ValueError(f"T must be >= 2, got {T}")
+    if paired and n_nav != n_manip:
+        raise ValueError(f"paired synthetic episodes need n_nav == n_manip, got {n_nav} and {n_manip}")
     rng = np.random.default_rng(seed)
     eps = [_nav_episode(rng, T, hw) for _ in range(n_nav)]
     eps += [_manip_episode(rng, T, hw) for _ in range(n_manip)]
+    if paired:
+        for i, e in enumerate(eps):
+            e["episode_id"] = f"syn{i % n_nav}"
     return [validate_episode(e) for e in eps]
 
 

@@ -106,6 +106,15 @@ class ActionLayout:
         out[..., o: o + d] = x
         return out
 
+    def put(self, row: str, s: str, out, x):
+        """Write stream ``s``'s (..., dim_s) vector ``x`` into its slice of ``out`` (..., row_dim)
+        of a ``row``-stream row, in place (joint layouts: a row's partner stream)."""
+        o = self.offset(row, s)
+        if o is None:
+            raise ValueError(f"a {row} row has no {s} slice in this layout")
+        out[..., o: o + self.dim(s)] = x
+        return out
+
     def from_row(self, s: str, y):
         """(..., row_dim_s) -> the (..., dim_s) vector of stream ``s``."""
         if not self.joint:

@@ -2,9 +2,10 @@
 
 The batch holds each stream's targets in its own layout (``target_<s>`` (B_s, H, dim_s), see
 ``uniwam_policy.data.collate``). For the joint-row architectures ("unified", "concat") a row's
-vector is the joint ``[nav | manip]`` one: the stream's targets go into its slice, the other
-stream's dims are zero targets that are noised like the rest and masked out of the loss (a row
-of one stream supervises only that stream). Each group loss ``<s>_act`` / ``<s>_aux`` reads the
+vector is the joint ``[nav | manip]`` one: the stream's targets go into its slice, and the other
+stream's slice holds that stream's targets of the same trajectory and frame where joint sampling
+paired the row (``partner_target_<s>``); without a partner they are zero targets, noised like the
+rest and masked out of the loss (a row of one stream supervises only that stream). Each group loss ``<s>_act`` / ``<s>_aux`` reads the
 dims of stream s in every row that carries them; rows without valid supervision do not count.
 Ablations that remove auxiliary dims (``nav_aux_bbox`` / ``nav_aux_map`` False) change the
 width of ``<s>_aux``; with no nav aux dim left ``nav_aux`` is exactly 0.
@@ -80,6 +81,10 @@ def noised_inputs(lay, batch: dict, x_fut: torch.Tensor, noise: dict, device):
         n = counts.get(s, 0)
         x = lay.to_row(s, batch[f"target_{s}"].to(device))  # (B_s, H, row_dim)
         v = lay.to_row(s, batch[f"valid_{s}"].to(device))
+        if f"partner_target_{s}" in batch:  # joint sampling: the row's other stream is supervised
+            o = next(g for g in pack_order() if g != s)
+            lay.put(s, o, x, batch[f"partner_target_{s}"].to(device))
+            lay.put(s, o, v, batch[f"partner_valid_{s}"].to(device))
         if n:
             e = noise[f"eps_{s}"].to(device)
             ts = tok_sig[off: off + n, :, None]

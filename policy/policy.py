@@ -128,7 +128,7 @@ class UniWAMPolicy:
                           f"({seen}); its chunks may not continue the committed motion",
                           stacklevel=3)
         lay = self.layout
-        out = {}
+        fulls = {}
         for s in self.streams:
             a = np.asarray(pre[s], np.float32)
             d, k = lay.dim(s), lay.act[s]
@@ -145,8 +145,14 @@ class UniWAMPolicy:
                     full[:, k:] = self._last[s][:P, k:]
             else:
                 full = self.stats.norm(s, a)
+            fulls[s] = full
+        out = {}
+        for s, full in fulls.items():
             pad = np.zeros((self.cfg.model.horizon, lay.row_dim(s)), np.float32)
             pad[:P] = lay.to_row(s, full)
+            for o in fulls:  # joint layouts: a row's other slice holds that stream's prefix, as
+                if o != s and lay.joint:  # joint sampling trained it
+                    lay.put(s, o, pad[:P], fulls[o])
             out[s] = torch.from_numpy(pad)[None].to(self.device)
         return out, P
 

@@ -12,8 +12,16 @@ renormalised over the classes present in source d, and n the class size. Within 
 duplicate windows and windows of one episode whose starts are closer than ``delta``
 (``min_start_sep``) frames are rejected. The rows are then grouped by stream and packed.
 
-``joint_sampling=True`` is the ablation: windows are drawn uniformly over all windows of all
-sources, with no source normalisation and no idle re-weighting.
+``joint_sampling=True`` is the ablation (report: (a)-(c), and (d) "joint"): a sample is a frame t
+of a whole mobile-manipulation trajectory, and it supervises both streams there. Trajectories
+are found by ``episode_id`` (the demo export writes ``<id>.nav.npz`` and ``<id>.manip.npz``,
+frame-aligned); a pair gives two rows at the same t, its nav row and its manip row, and under
+the joint-vector layouts ("unified", "concat") each row also carries the other stream's targets
+(``Window.partner_target``). Samples are drawn uniformly over all (trajectory, t), with no source
+normalisation, no stream share and no idle re-weighting, so the batches spend as much on
+stationary commands as the trajectories do. An episode without a partner (navigation-only
+MAP-Data, a fixed-base task) is a sample of its own stream alone, which the report's joint
+designs could not use; ``n_unpaired`` counts such episodes.
 """
 
 from __future__ import annotations
@@ -60,10 +68,18 @@ class StreamSampler:
         tc = cfg.train
         H = cfg.model.horizon
         self.index: list[_Index] = []
+        # joint sampling: per source, episode -> the other stream's episode of its trajectory
+        self.partner: list[dict[int, int]] = []
+        self.n_unpaired = 0
         for src in self.sources:
+            partner = _pairs(src) if tc.joint_sampling else {}
+            self.partner.append(partner)
             ep_i, st, sm, ac = [], [], [], []
             for i in range(len(src)):
                 ep = src[i]
+                if partner.get(i, i) < i:
+                    continue  # a pair is indexed once, at its first episode
+                self.n_unpaired += tc.joint_sampling and i not in partner
                 T = ep["frames"].shape[0]
                 for t in range(T - 1):
                     ep_i.append(i)
@@ -120,9 +136,46 @@ class StreamSampler:
             e, t = int(ix.ep[j]), int(ix.start[j])
             if any(pd == d and pe == e and abs(pt - t) < max(delta, 1) for pd, pe, pt in picked):
                 continue
-            picked.append((d, e, t))
+            rows = [(d, e, t)]
+            if e in self.partner[d]:  # joint sampling: both streams of the trajectory at t
+                rows.append((d, self.partner[d][e], t))
+                if batch_size - len(picked) == 1:  # an odd last slot takes one of the two rows
+                    rows = [rows[int(rng.integers(2))]]
+            picked.extend(rows)
         return picked
 
+    def window(self, d: int, e: int, t: int) -> Window:
+        """The window of pick (source d, episode e, start t), with its partner's targets under
+        joint sampling."""
+        src = self.sources[d]
+        pe = self.partner[d].get(e)
+        return make_window(src[e], t, self.cfg, partner=None if pe is None else src[pe])
+
     def sample(self, rng: np.random.Generator, batch_size: int) -> list[Window]:
-        return [make_window(self.sources[d][e], t, self.cfg)
-                for d, e, t in self.draw(rng, batch_size)]
+        return [self.window(d, e, t) for d, e, t in self.draw(rng, batch_size)]
+
+
+def _pairs(src: EpisodeSource) -> dict[int, int]:
+    """Episode index -> the index of the other stream's episode with the same ``episode_id``
+    (both directions); episodes without one are left out."""
+    by_id: dict[str, dict[str, int]] = {}
+    for i in range(len(src)):
+        ep = src[i]
+        key = ep.get("episode_id")
+        if key is None:
+            continue
+        streams = by_id.setdefault(str(key), {})
+        if ep["stream"] in streams:
+            raise ValueError(f"source {getattr(src, 'name', '?')!r}: two {ep['stream']} episodes "
+                             f"share episode_id {key!r}")
+        streams[ep["stream"]] = i
+    out: dict[int, int] = {}
+    for key, streams in by_id.items():
+        if len(streams) == 2:
+            a, b = streams["nav"], streams["manip"]
+            Ta, Tb = src[a]["frames"].shape[0], src[b]["frames"].shape[0]
+            if Ta != Tb:
+                raise ValueError(f"episode_id {key!r}: its nav and manip episodes have {Ta} and {Tb} "
+                                 f"frames; the two streams of one trajectory must be frame-aligned")
+            out[a], out[b] = b, a
+    return out

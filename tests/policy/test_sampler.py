@@ -61,3 +61,81 @@ def test_too_small_dataset_raises(sources):
     s = StreamSampler(sources[:1], cfg)
     with pytest.raises(ValueError, match="min_start_sep"):
         s.draw(np.random.default_rng(0), 8)
+
+
+@pytest.fixture(scope="module")
+def paired():
+    """8 trajectories, each a frame-aligned nav and manip episode sharing an episode_id."""
+    return synthetic_episodes(8, 8, 40, seed=3, hw=(32, 48), paired=True)
+
+
+def test_joint_sampling_draws_both_streams_of_a_trajectory_at_one_frame(paired):
+    cfg = get_preset("tiny").replace(train={"joint_sampling": True})
+    s = StreamSampler([InMemorySource(paired)], cfg)
+    assert s.n_unpaired == 0 and len(s.index[0].ep) == 8 * 39  # one sample per (trajectory, t)
+    rng = np.random.default_rng(0)
+    for B in (8, 7):
+        picks = s.draw(rng, B)
+        assert len(picks) == B
+        pairs = [picks[i: i + 2] for i in range(0, B - 1, 2)]
+        for (d, e, t), (d2, e2, t2) in pairs:  # the nav row and the manip row of one sample
+            assert t == t2 and paired[e]["episode_id"] == paired[e2]["episode_id"]
+            assert {paired[e]["stream"], paired[e2]["stream"]} == {"nav", "manip"}
+    # under a joint-vector layout every row of a pair is supervised on both streams
+    from uniwam_policy.data import collate, compute_norm_stats
+    from uniwam_policy.objective import noised_inputs
+    from uniwam_policy.model import action_layout
+    import torch
+
+    for arch, joint in (("unified", True), ("concat", True), ("mixed", False)):
+        c = cfg.replace(model={"arch": arch})
+        src = InMemorySource(paired)
+        sam = StreamSampler([src], c)
+        batch = collate(sam.sample(np.random.default_rng(1), 8), c, compute_norm_stats([src], c, max_windows=40))
+        assert batch["counts"] == {"manip": 4, "nav": 4}
+        assert ("partner_target_nav" in batch) == joint
+        if not joint:
+            continue
+        lay = action_layout(c)
+        noise = {"sig_v": torch.zeros(8), "eps_v": torch.zeros(8, 1, 1, 1, 1), "sig_a": torch.full((8,), 0.5),
+                 "P": torch.zeros(8, dtype=torch.long),
+                 "eps_manip": torch.zeros(4, c.model.horizon, lay.row_dim("manip")),
+                 "eps_nav": torch.zeros(4, c.model.horizon, lay.row_dim("nav"))}
+        _, _, _, _, _, valid = noised_inputs(lay, batch, torch.zeros(8, 1, 1, 1, 1), noise, "cpu")
+        o = lay.offset("nav", "manip")
+        assert valid["nav"][..., o: o + lay.act["manip"]].any()  # nav rows supervise the arm dims
+        assert valid["manip"][..., : lay.act["nav"]].any()  # manip rows the base dims
+
+
+def test_joint_sampling_keeps_unpaired_episodes_as_one_stream_samples(paired, sources):
+    cfg = get_preset("tiny").replace(train={"joint_sampling": True})
+    s = StreamSampler([InMemorySource(paired), sources[0]], cfg)
+    assert s.n_unpaired == len(sources[0])
+    assert not s.partner[1] and len(s.partner[0]) == 16
+    # the independent sampler ignores the pairing
+    assert not any(StreamSampler([InMemorySource(paired)], get_preset("tiny")).partner)
+
+
+def test_pairs_must_be_frame_aligned_and_unique(paired):
+    cfg = get_preset("tiny").replace(train={"joint_sampling": True})
+    short = {**paired[8], "frames": paired[8]["frames"][:30]}
+    for k in ("eef", "tracks", "track_vis", "state", "active", "T_base_cam"):
+        if k in short:
+            short[k] = short[k][:30]
+    with pytest.raises(ValueError, match="frame-aligned"):
+        StreamSampler([InMemorySource([paired[0], short])], cfg)
+    with pytest.raises(ValueError, match="share episode_id"):
+        StreamSampler([InMemorySource([paired[0], {**paired[1], "episode_id": "syn0"}])], cfg)
+
+
+def test_exported_file_names_pair_the_two_streams(paired, tmp_path):
+    from uniwam_policy.data import from_directory, save_episode
+
+    (tmp_path / "task").mkdir()
+    for e in paired[:2] + paired[8:10]:
+        ep = {k: v for k, v in e.items() if k != "episode_id"}
+        save_episode(str(tmp_path / "task" / f"{e['episode_id']}.{e['stream']}.npz"), ep)
+    src = from_directory(str(tmp_path))
+    assert sorted({src[i]["episode_id"] for i in range(len(src))}) == ["task/syn0", "task/syn1"]
+    s = StreamSampler([src], get_preset("tiny").replace(train={"joint_sampling": True}))
+    assert len(s.partner[0]) == 4 and s.n_unpaired == 0
