@@ -465,7 +465,7 @@ def _count(items) -> dict:
 
 
 def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, on_error: str = "raise",
-              log: Callable[[str], None] | None = None, train_only: bool = False) -> dict:
+              log: Callable[[str], None] | None = None, train_only: bool = False, eval_only: bool = False) -> dict:
     """Train and evaluate every arm of ``study`` (skipping what the cache already holds).
 
     Returns the results dict (also written to ``out_dir/results.json`` and, as
@@ -473,7 +473,12 @@ def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, 
     into an ``error`` row and goes on; ``"raise"`` (default) re-raises. ``train_only`` trains
     the arms and scores nothing (reference rows are skipped): several processes sharing one
     ``cache_dir`` can train arms side by side, and a later call evaluates from the cache.
+    ``eval_only`` trains nothing: it scores only arms the cache holds trained to ``study.steps``
+    (an arm short of them becomes a ``partial`` row with no scores), so arms scored side by side
+    never go on training at different times and end on different budgets.
     """
+    if train_only and eval_only:
+        raise ValueError("train_only and eval_only exclude each other")
     from uniwam_sim import metrics
 
     if on_error not in ("raise", "record"):
@@ -517,9 +522,20 @@ def run_study(study: Study, out_dir, *, cache_dir=None, progress: bool = False, 
                 if not (run_dir / "spec.json").is_file():
                     _write_json(run_dir / "spec.json", spec | {"first_arm": arm.to_json(), "study": study.name,
                                                                "data_dirs": data})
-                meta = _train(study, arm, data, run_dir, progress, log)
+                if eval_only:
+                    meta_path = run_dir / "experiment.json"
+                    meta = (_read_json(meta_path) if meta_path.is_file() else {}) | {"trained_now": False}
+                else:
+                    meta = _train(study, arm, data, run_dir, progress, log)
                 row.update(run_dir=str(run_dir), train_wall_s=meta.get("train_wall_s"), trained_now=meta["trained_now"],
-                           steps_done=_train_step(run_dir), params=param_count(run_dir))
+                           steps_done=_train_step(run_dir))
+                if eval_only and row["steps_done"] < study.steps:
+                    row.update(status="partial", note=f"trained {row['steps_done']}/{study.steps} steps; eval_only "
+                                                      "scores fully trained arms only (train it first)")
+                    log(f"skip {arm.label!r}: {row['note']}")
+                    rows.append(row)
+                    continue
+                row["params"] = param_count(run_dir)
                 if row["steps_done"] < study.steps:  # stopped by max_minutes: scored as it is, resumed next run
                     row.update(status="partial", note=f"trained {row['steps_done']}/{study.steps} steps (max_minutes); "
                                                       "rerun to go on")

@@ -84,12 +84,13 @@ def main(argv: list[str]) -> int:
         return (_pack if cmd == "pack" else _cells)(names, out, Path(argv[1]))
     if cmd == "table":
         names = env.get("ARMS", " ".join(ARMS)).split() + ["ref"]
-        res = ex.run_study(study(names), out / "stream_ablations", cache_dir=cache, on_error="record")
+        res = ex.run_study(study(names), out / "stream_ablations", cache_dir=cache, on_error="record",
+                           eval_only=True)  # never trains: every arm is scored at STEPS or not at all
         print(ex.results_table(res))
         return 0
     name = argv[1]
     ex.run_study(study([name]), out / "parts" / f"{cmd}_{name}", cache_dir=cache, on_error="record",
-                 train_only=cmd == "train")
+                 train_only=cmd == "train", eval_only=cmd == "eval")
     return 0
 
 

@@ -265,3 +265,28 @@ def test_an_arm_with_its_own_train_seed_trains_apart_and_is_scored_on_the_same_s
     assert base["run_dir"] != seed1["run_dir"] and seed1["train_seed"] == 1 and base["train_seed"] is None
     # both rows scored from the study's seeded starts, so they pair episode by episode
     assert [(c[0], c[3]) for c in fake_eval] == [(base["run_dir"], 0), (seed1["run_dir"], 0)]
+
+
+def test_eval_only_never_trains_and_scores_only_fully_trained_arms(tmp_path, episode_dir, fake_eval, monkeypatch):
+    import uniwam_policy.train as train
+
+    real, calls = train.main, []
+
+    def one_step(argv):  # stops at step 1 of 2, as a capped training call would
+        calls.append(list(argv))
+        return real([("1" if prev == "--steps" else a) for prev, a in zip([None, *argv[:-1]], argv, strict=True)])
+
+    monkeypatch.setattr(train, "main", one_step)
+    study = Study("t", arms=(Arm("base"),), preset="tiny", data=(episode_dir,), steps=2, tokenizer_steps=1,
+                  batch_size=2, tasks=("map-nav",), episodes=1, setting="tiny")
+    ex.run_study(study, tmp_path / "out", log=lambda m: None, train_only=True)
+    assert len(calls) == 1
+    row = ex.run_study(study, tmp_path / "out", log=lambda m: None, eval_only=True)["rows"][0]
+    assert len(calls) == 1 and not fake_eval  # neither trained on nor scored at 1/2 steps
+    assert row["status"] == "partial" and row["steps_done"] == 1 and "eval_only" in row["note"]
+    monkeypatch.setattr(train, "main", real)
+    ex.run_study(study, tmp_path / "out", log=lambda m: None, train_only=True)
+    row = ex.run_study(study, tmp_path / "out", log=lambda m: None, eval_only=True)["rows"][0]
+    assert row["status"] == "ok" and row["steps_done"] == 2 and len(fake_eval) == 1
+    with pytest.raises(ValueError, match="exclude"):
+        ex.run_study(study, tmp_path / "out", train_only=True, eval_only=True)
