@@ -22,15 +22,17 @@ they differ in the action side only:
   tokens; a row holds one stream's H action tokens.
 - ``"unified"`` (a, pi0.5 / GR00T / FastWAM-like): one token per horizon step carries the
   concatenated [nav act | nav aux | manip act | manip aux] vector; one encoder, one head, one
-  learnable action bank, one action DiT. The dims of the stream a row does not supervise are
-  noised like the rest and masked out of the loss.
+  learnable action bank, one action DiT. Under joint sampling a row of a paired trajectory is
+  supervised on both streams' dims; a row without a partner has the other stream's dims noised
+  like the rest and masked out of the loss.
 - ``"separate"`` (b): two action DiTs, one per stream (separate weights in every action layer,
   and separate action time embedding, positions and output modulation), sharing the video DiT.
 - ``"concat"`` (c): both streams' action sequences in one row, ``[T_action^s | nav a_1..a_H |
   manip a_1..a_H]``, with per-stream encoders and heads and one action DiT; the two sequences
   attend to each other, causally in the horizon step (a token of step j reads both streams'
-  tokens of steps <= j). A row still has the canvas of one stream; the other stream's tokens are
-  noised placeholders masked out of the loss when the window has no targets for it.
+  tokens of steps <= j). A row still has the canvas of one stream (a paired sample gives a nav row
+  and a manip row, each with both sequences supervised); the other stream's tokens are noised
+  placeholders masked out of the loss when the window has no targets for it.
 
 For ``"unified"`` and ``"concat"`` a row's action vector is the joint one of both streams
 (:class:`ActionLayout`, ``joint=True``); the objective and the policy put a stream's vector into
