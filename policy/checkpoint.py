@@ -8,12 +8,22 @@ A checkpoint directory holds::
     train_state.json       {"step", "seed", "preset", "tokenizer_trained", ...}
     optimizer.safetensors  AdamW moments (optional; for resume)
     optimizer.json         AdamW param groups (optional)
+
+A save is all-or-nothing: the files are written (and fsynced) into the temporary sibling
+folder ``.checkpoint.tmp``, which is then renamed to ``.checkpoint.new`` (the commit point);
+its files are then moved over the old ones, ``train_state.json`` last. A kill while writing
+leaves the old checkpoint with a ``.checkpoint.tmp`` that the next save or resume deletes; a
+kill after the commit leaves a ``.checkpoint.new`` that :func:`recover_checkpoint` (called by
+``save_checkpoint``, ``load_checkpoint`` and the trainers before they look) finishes moving in.
+``has_checkpoint`` is False while a ``.checkpoint.new`` is pending.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
+from contextlib import suppress
 
 import torch
 
@@ -23,19 +33,34 @@ from .model import UniWAM
 from .tokenizer import build_tokenizer
 
 __all__ = ["save_checkpoint", "load_checkpoint", "load_tokenizer", "has_checkpoint",
-           "export_checkpoint"]
+           "export_checkpoint", "recover_checkpoint"]
 
 _FILES = ("model.safetensors", "config.json", "norm_stats.json", "train_state.json")
+# every file a save owns, in the order they are moved in (train_state.json last)
+_OWNED = ("model.safetensors", "config.json", "norm_stats.json", "optimizer.safetensors",
+          "optimizer.json", "train_state.json")
+_STAGE, _COMMIT, _MANIFEST = ".checkpoint.tmp", ".checkpoint.new", "files.json"
 
 
 def has_checkpoint(path: str) -> bool:
-    return all(os.path.isfile(os.path.join(path, f)) for f in _FILES)
+    return (not os.path.isdir(os.path.join(path, _COMMIT))
+            and all(os.path.isfile(os.path.join(path, f)) for f in _FILES))
+
+
+def _fsync(path: str) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _atomic_json(path: str, obj) -> None:
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(obj, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
@@ -44,18 +69,53 @@ def _atomic_st(path: str, tensors: dict) -> None:
 
     tmp = path + ".tmp"
     save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, tmp)
+    _fsync(tmp)
     os.replace(tmp, path)
+
+
+def _roll_forward(path: str) -> None:
+    """Move a committed ``.checkpoint.new`` into ``path``. Idempotent, so a kill in here is
+    finished by the next call (files already moved in are skipped)."""
+    commit = os.path.join(path, _COMMIT)
+    try:
+        with open(os.path.join(commit, _MANIFEST)) as f:
+            names = json.load(f)
+    except FileNotFoundError:  # none pending, or killed after all was moved in
+        with suppress(OSError):
+            os.rmdir(commit)
+        return
+    for n in _OWNED:
+        with suppress(FileNotFoundError):
+            if n in names:
+                os.replace(os.path.join(commit, n), os.path.join(path, n))
+            else:  # a file of the old checkpoint that the new one lacks
+                os.remove(os.path.join(path, n))
+    _fsync(path)
+    with suppress(FileNotFoundError):
+        os.remove(os.path.join(commit, _MANIFEST))
+        os.rmdir(commit)
+
+
+def recover_checkpoint(path: str) -> None:
+    """Finish a save that was killed after its commit point and delete the temporary folder of
+    one killed before it. Only one process may save to or recover ``path`` at a time."""
+    _roll_forward(path)
+    shutil.rmtree(os.path.join(path, _STAGE), ignore_errors=True)
 
 
 def save_checkpoint(path: str, model: UniWAM, tokenizer: torch.nn.Module, cfg: UniWAMConfig,
                     stats: NormStats, train_state: dict,
                     optimizer: torch.optim.Optimizer | None = None) -> None:
+    """Write the checkpoint all-or-nothing (see the module docstring)."""
     os.makedirs(path, exist_ok=True)
+    recover_checkpoint(path)
+    stage = os.path.join(path, _STAGE)
+    os.makedirs(stage)
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     tensors.update({f"tokenizer.{k}": v for k, v in tokenizer.state_dict().items()})
-    _atomic_st(os.path.join(path, "model.safetensors"), tensors)
-    _atomic_json(os.path.join(path, "config.json"), cfg.to_dict())
-    _atomic_json(os.path.join(path, "norm_stats.json"), stats.to_json())
+    _atomic_st(os.path.join(stage, "model.safetensors"), tensors)
+    _atomic_json(os.path.join(stage, "config.json"), cfg.to_dict())
+    _atomic_json(os.path.join(stage, "norm_stats.json"), stats.to_json())
     if optimizer is not None:
         sd = optimizer.state_dict()
         ot = {}
@@ -63,11 +123,16 @@ def save_checkpoint(path: str, model: UniWAM, tokenizer: torch.nn.Module, cfg: U
             for k, v in st.items():
                 ot[f"{idx}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
         if ot:
-            _atomic_st(os.path.join(path, "optimizer.safetensors"), ot)
+            _atomic_st(os.path.join(stage, "optimizer.safetensors"), ot)
         groups = [{k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()}
                   for g in sd["param_groups"]]
-        _atomic_json(os.path.join(path, "optimizer.json"), {"param_groups": groups})
-    _atomic_json(os.path.join(path, "train_state.json"), train_state)  # written last
+        _atomic_json(os.path.join(stage, "optimizer.json"), {"param_groups": groups})
+    _atomic_json(os.path.join(stage, "train_state.json"), train_state)
+    _atomic_json(os.path.join(stage, _MANIFEST), sorted(set(os.listdir(stage)) & set(_OWNED)))
+    _fsync(stage)
+    os.rename(stage, os.path.join(path, _COMMIT))  # the commit point
+    _fsync(path)
+    _roll_forward(path)
 
 
 def load_checkpoint(path: str, device: str | torch.device = "cpu",
@@ -75,7 +140,9 @@ def load_checkpoint(path: str, device: str | torch.device = "cpu",
     """-> (model, tokenizer, cfg, stats, train_state). Loads no pickle.
 
     With ``optimizer`` (built over ``model.parameters()``), its state is restored in place.
+    A save committed but not yet moved in (killed) is finished first.
     """
+    _roll_forward(path)
     if not has_checkpoint(path):
         raise ValueError(f"no checkpoint in {path!r} (needs {', '.join(_FILES)})")
     with open(os.path.join(path, "config.json")) as f:
@@ -100,6 +167,7 @@ def load_checkpoint(path: str, device: str | torch.device = "cpu",
 def load_tokenizer(path: str, tokenizer_cfg, device: str | torch.device = "cpu") -> torch.nn.Module:
     """The frozen video tokenizer of the checkpoint at ``path`` (weights and latent stats, cast
     to fp32), for a config whose ``TokenizerConfig`` must equal the checkpoint's."""
+    _roll_forward(path)
     if not has_checkpoint(path):
         raise ValueError(f"no checkpoint in {path!r} (needs {', '.join(_FILES)})")
     with open(os.path.join(path, "config.json")) as f:
@@ -141,8 +209,6 @@ def export_checkpoint(src: str, dst: str, dtype: torch.dtype = torch.bfloat16) -
     optimizer state. ``load_checkpoint`` reads it as usual (weights are cast back to the model's
     fp32 parameters). Returns ``{"bytes", "params"}`` of the written weights.
     """
-    import shutil
-
     from safetensors.torch import load_file
 
     if not has_checkpoint(src):

@@ -28,7 +28,7 @@ import time
 import numpy as np
 import torch
 
-from .checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
+from .checkpoint import has_checkpoint, load_checkpoint, recover_checkpoint, save_checkpoint
 from .config import PRESETS, UniWAMConfig, get_preset
 from .data import InMemorySource, collate, compute_norm_stats, from_directory, synthetic_episodes
 from .model import UniWAM
@@ -166,9 +166,34 @@ def train_tokenizer(tokenizer, sampler, cfg, seed, device, out, progress=True) -
                 it.set_postfix(recon=f"{loss.item():.4f}")
     log.close()
     tokenizer.eval()
-    rng = np.random.default_rng([seed, 8])
-    tokenizer.fit_latent_stats(_window_frames(sampler, rng, min(16, sampler.n_windows()),
+    n = _stat_windows(sampler, seed)
+    tokenizer.fit_latent_stats(_window_frames(sampler, np.random.default_rng([seed, 8]), n,
                                               cfg).to(device))
+
+
+def _stat_windows(sampler: StreamSampler, seed: int, want: int = 16) -> int:
+    """How many windows the latent statistics use: ``want``, or as many as the draw of
+    ``default_rng([seed, 8])`` finds ``min_start_sep`` apart when the data has fewer."""
+    n = min(want, sampler.n_windows())
+    while n > 1:
+        try:
+            sampler.draw(np.random.default_rng([seed, 8]), n)
+            break
+        except ValueError:  # too few windows min_start_sep apart
+            n -= 1
+    if n < want:
+        print(f"note: tokenizer latent statistics from {n} windows (the data has no more that "
+              f"are min_start_sep={sampler.cfg.train.min_start_sep} frames apart; {want} wanted)",
+              file=sys.stderr)
+    return n
+
+
+def check_resume_seed(state: dict, seed: int, out: str) -> None:
+    """A resumed run must draw the batches and noise of an uninterrupted one: refuse another
+    ``--seed`` than the checkpoint's."""
+    if state.get("seed") is not None and int(state["seed"]) != seed:
+        raise ValueError(f"{out} was trained with --seed {state['seed']}, not --seed {seed}: "
+                         f"resume it with --seed {state['seed']} (or use another --out)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -185,9 +210,11 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_flush_denormal(True)  # CPU: denormal activations made conv backward ~5x slower
     os.makedirs(args.out, exist_ok=True)
     torch.manual_seed(args.seed)
+    recover_checkpoint(args.out)  # a save killed midway: finish it or drop it
     resumed = has_checkpoint(args.out)
     if resumed:
         model, tokenizer, cfg, stats, state = load_checkpoint(args.out, device)
+        check_resume_seed(state, args.seed, args.out)
         if state.get("preset") not in (None, args.preset):
             print(f"note: resuming a {state['preset']!r} checkpoint from {args.out} "
                   f"(ignoring --preset {args.preset})", file=sys.stderr)

@@ -128,3 +128,14 @@ def test_tokenizer_from_shares_the_frozen_tokenizer(runs, tmp_path):
     with pytest.raises(ValueError, match="tokenizer in"):  # another canvas: refused by name
         main(["--preset", "small", "--data", "synthetic:1:1:40", "--steps", "1", "--no-progress",
               "--out", str(tmp_path / "bad"), "--tokenizer-from", a])
+
+
+def test_latent_stats_fit_on_data_with_fewer_than_16_separated_windows(tmp_path, capsys):
+    # 2 episodes of 12 frames: 22 windows, but few that are min_start_sep=8 apart; the latent
+    # statistics used to ask for 16 of them and fail with "lower the batch size"
+    out = str(tmp_path / "small")
+    assert main(["--preset", "tiny", "--data", "synthetic:1:1:12", "--steps", "1", "--no-progress",
+                 "--batch-size", "1", "--tokenizer-steps", "1", "--out", out]) == 0
+    assert "latent statistics from" in capsys.readouterr().err
+    _, tok, *_ = load_checkpoint(out)
+    assert torch.isfinite(tok.lat_mean).all() and (tok.lat_std > 0).all()
