@@ -64,9 +64,9 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from .checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
+from .checkpoint import has_checkpoint, load_checkpoint, recover_checkpoint, save_checkpoint
 from .config import STREAMS, UniWAMConfig, get_preset
-from .data import collate, compute_norm_stats, make_window
+from .data import collate, compute_norm_stats
 from .model import UniWAM, pack_order
 from .objective import draw_noise, encode_batch_video, group_losses, noised_inputs
 from .sampler import StreamSampler
@@ -429,7 +429,14 @@ def _broadcast_module(mod: nn.Module) -> None:
 def train_distributed(args) -> int:
     """Body of ``uniwam-sim train --distributed`` (``args`` from ``train.build_parser``)."""
     from .tokenizer import build_tokenizer
-    from .train import LOG_KEYS, load_sources, lr_at, plot_losses, train_tokenizer
+    from .train import (
+        LOG_KEYS,
+        check_resume_seed,
+        load_sources,
+        lr_at,
+        plot_losses,
+        train_tokenizer,
+    )
 
     env = init_distributed(args.device)
     dev = env.device
@@ -437,6 +444,7 @@ def train_distributed(args) -> int:
         torch.set_flush_denormal(True)
         if env.is_main:
             os.makedirs(args.out, exist_ok=True)
+            recover_checkpoint(args.out)  # a save killed midway: finish it or drop it
         dist.barrier()
         torch.manual_seed(args.seed)
         resumed = has_checkpoint(args.out)
@@ -447,6 +455,7 @@ def train_distributed(args) -> int:
         if resumed:
             with open(os.path.join(args.out, "train_state.json")) as f:
                 state = json.load(f)
+            check_resume_seed(state, args.seed, args.out)  # every rank raises alike
             if int(state.get("step", 0)) >= args.steps:  # every rank reads the same file
                 if env.is_main:  # a finished run is left untouched (as in train.main)
                     print(f"{args.out}: already trained to step {state['step']} "
@@ -484,6 +493,15 @@ def train_distributed(args) -> int:
                 core = UniWAM(cfg)
             tokenizer = build_tokenizer(cfg.tokenizer)
             stats = compute_norm_stats(sources, cfg, seed=args.seed)
+            if args.tokenizer_from:  # as in train.main: every rank reads the same weights
+                from .checkpoint import load_tokenizer
+
+                tokenizer = load_tokenizer(args.tokenizer_from, cfg.tokenizer)
+                state["tokenizer_trained"] = True
+                state["tokenizer_from"] = os.path.abspath(args.tokenizer_from)
+                if env.is_main:
+                    save_checkpoint(args.out, core, tokenizer, cfg, stats, state)
+                dist.barrier()
         tokenizer.to(dev)
         if not state.get("tokenizer_trained"):
             # every rank runs the same deterministic tokenizer phase (no idle wait), then
@@ -528,13 +546,14 @@ def train_distributed(args) -> int:
                       dynamic_ncols=True)
         step_mod.train()
         t0 = time.time()
+        deadline = None if args.max_minutes is None else t0 + 60.0 * args.max_minutes
         acc: dict[str, list[float]] = {k: [] for k in LOG_KEYS}
         log = open(log_path, "a") if env.is_main else None
         for step in it:
             rng = np.random.default_rng([args.seed, step])
             gen = torch.Generator().manual_seed(args.seed * 1_000_003 + step)
             picks, counts_g = draw_global_batch(sampler, rng, B, lut)
-            mine = [make_window(sampler.sources[d][e], t, cfg) for d, e, t in picks[lo:hi]]
+            mine = [sampler.window(d, e, t) for d, e, t in picks[lo:hi]]  # + partner targets (joint)
             batch = collate(mine, cfg, stats)
             noise = _slice_noise(draw_global_noise(cfg, counts_g, gen), counts_g, lo, hi)
             lr = lr_at(step, total, tc.lr, tc.warmup_steps)
@@ -554,14 +573,18 @@ def train_distributed(args) -> int:
                 gnorm = gnorm.full_tensor()
             opt.step()
             vals = torch.stack([losses[k].detach().float() for k in LOG_KEYS]).cpu()
+            # one more term: whether this rank is past --max-minutes, so all ranks stop together
+            late = float(deadline is not None and time.time() > deadline)
+            vals = torch.cat([vals, torch.tensor([late])])
             if env.backend == "nccl":
                 vals = vals.to(dev)
             dist.all_reduce(vals)  # per-rank terms are sum_local * W / count_global
             vals = (vals / env.world).cpu()
-            for k, v in zip(LOG_KEYS, vals.tolist(), strict=True):
+            out_of_time = bool(vals[-1] > 0)
+            for k, v in zip(LOG_KEYS, vals[:-1].tolist(), strict=True):
                 acc[k].append(v)
             done = step + 1
-            if done % tc.log_every == 0 or done == total:
+            if done % tc.log_every == 0 or done == total or (out_of_time and acc["loss"]):
                 if env.is_main:
                     row = {"step": done, **{k: float(np.mean(v)) for k, v in acc.items()},
                            "lr": lr, "grad_norm": float(gnorm), "n_nav": counts_g["nav"],
@@ -573,10 +596,15 @@ def train_distributed(args) -> int:
                     if progress:
                         it.set_postfix(loss=f"{row['loss']:.3f}")
                 acc = {k: [] for k in LOG_KEYS}
-            if done % tc.ckpt_every == 0 or done == total:
+            if done % tc.ckpt_every == 0 or done == total or out_of_time:
                 state["step"] = done
                 save_distributed(args.out, step_mod, core, opt, tokenizer, cfg, stats, state,
                                  env, strategy)
+            if out_of_time and done < total:
+                if env.is_main:
+                    print(f"--max-minutes {args.max_minutes} reached at step {done}/{total}; "
+                          f"checkpoint saved in {args.out}", file=sys.stderr)
+                break
         if log is not None:
             log.close()
         if env.is_main and os.path.isfile(log_path):
