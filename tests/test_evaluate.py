@@ -285,3 +285,41 @@ def test_a_policy_that_cannot_reconnect_at_reset_fails_that_episode_only():
     finally:
         env.close()
     assert rec["stop_reason"].startswith("policy_error: ConnectionError: cannot reach") and rec["chunks"] == 0
+
+
+def test_an_episode_that_raises_leaves_no_video_and_a_finished_one_a_playable_mp4(tmp_path):
+    """A failed episode's MP4 is abandoned (its .tmp.mp4 deleted, no final name); a finished
+    one is renamed to its final name and plays back every frame."""
+    import imageio_ffmpeg
+
+    import uniwam_sim.evaluate as ev
+    from uniwam_sim.policies import ZeroPolicy
+
+    class DiesOnSecondChunk(ZeroPolicy):
+        calls = 0
+
+        def infer(self, obs):
+            self.calls += 1
+            if self.calls == 2:
+                raise RuntimeError("policy crashed mid-episode")
+            return super().infer(obs)
+
+    cfg = EvalConfig(policy="zero", episodes=1, seed=3, video_episodes=(0,))
+    mp4 = tmp_path / "episode_0000_nav.mp4"
+    policy = DiesOnSecondChunk()
+    ev._WORKER.update(cfg=cfg, policy=policy, env=ev._make_env(cfg, policy))
+    try:
+        with pytest.raises(RuntimeError, match="crashed mid-episode"):
+            ev._worker_run((0, str(tmp_path), None))
+        assert policy.calls == 2 and ev._WORKER["env"].ticks > 0  # frames were written before the crash
+        assert list(tmp_path.iterdir()) == []  # neither the final name nor the .tmp.mp4
+        assert ev._WORKER["env"].tick_hooks == []
+        ev._WORKER["policy"] = ZeroPolicy()
+        rec = ev._worker_run((0, str(tmp_path), None))
+    finally:
+        ev._WORKER["env"].close()
+        ev._WORKER.clear()
+    assert [p.name for p in tmp_path.iterdir()] == [mp4.name]
+    reader = imageio_ffmpeg.read_frames(str(mp4))
+    assert next(reader)["size"] == (384, 320)
+    assert sum(1 for _ in reader) == rec["steps"] + 1  # the reset frame plus one per tick

@@ -317,10 +317,21 @@ class _VideoHook:
         self._writer.send(np.ascontiguousarray(frame))
 
     def close(self) -> None:
+        """Finish the MP4 and give it its final name (a complete episode)."""
         if self._writer is not None:
             self._writer.close()
             os.replace(self._tmp, self.path)
             self._writer = None
+
+    def abandon(self) -> None:
+        """Stop writing and delete the partial ``.tmp.mp4`` (an episode that raised): no file of
+        the final name is made, so a cut-off video never looks like a complete episode's."""
+        if self._writer is not None:
+            try:
+                self._writer.close()
+            finally:
+                self._writer = None
+                self._tmp.unlink(missing_ok=True)
 
 
 class _RayWorker:
