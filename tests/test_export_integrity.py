@@ -34,20 +34,22 @@ def test_export_npz_removes_stale_episodes_and_flags_success(tmp_path, caplog):
     with np.load(out / f"{gone}.manip.npz", allow_pickle=False) as z:
         assert bool(z["success"]) is True
 
-    # A re-record drops the second episode; files not of the exporter's names stay (a bare <id>.npz
-    # cannot be told from a foreign npz, so it is left too).
+    # A re-record drops the second episode; files not of the exporter's names stay. A bare <id>.npz
+    # beside the dropped id's <id>.windows.json is the single-stream exporter's pair and goes too;
+    # a bare npz without its windows.json cannot be told from a user's file and is left.
     mf.write_text(json.dumps(rows[0]) + "\n")
-    others = ["notes.txt", "other.npz", f"{gone}.npz", f"{gone}.manip.npz.bak", f".{gone}.manip.partial.npz"]
+    others = ["notes.txt", "other.npz", f"{gone}.manip.npz.bak", f".{gone}.manip.partial.npz"]
     for name in others:
         (out / name).write_text("not an export")
     (out / f"{gone}.nav.npz").write_text("stale nav")
+    np.savez(out / f"{gone}.npz", stream="manip")  # as the first exporter wrote it, with gone.windows.json
     with caplog.at_level(logging.WARNING, logger="uniwam_sim.datagen.export"):
         paths = export_npz(d, out)
     assert [p.name for p in paths] == [f"{keep}.manip.npz"]
     assert sorted(p.name for p in out.iterdir()) == sorted([f"{keep}.manip.npz", f"{keep}.windows.json", *others])
-    assert "removed 3 stale file(s)" in caplog.text and f"{gone}.manip.npz" in caplog.text
-    for name in ("other.npz", f"{gone}.npz"):  # the loader reads every *.npz: leave only episodes
-        (out / name).unlink()
+    assert "removed 4 stale file(s)" in caplog.text
+    assert all(f"{gone}{s}" in caplog.text for s in (".manip.npz", ".nav.npz", ".windows.json", ".npz"))
+    (out / "other.npz").unlink()  # the loader reads every *.npz: leave only episodes
     src = from_directory(str(out))
     assert len(src) == 1 and src[0]["stream"] == "manip" and not src[0]["success"]  # extra key: validated fine
 

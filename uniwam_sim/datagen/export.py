@@ -21,8 +21,10 @@
 
 Both npz files carry ``success`` (0-d bool, the manifest row's): failed demos are exported too,
 flagged. After the export, files of those three names whose ``<id>`` is no longer in the manifest
-(an episode dropped by a re-record) are deleted, with a warning that counts them; other files in
-the folder are never touched.
+(an episode dropped by a re-record) are deleted, with a warning that counts them; so is a bare
+``<id>.npz`` beside such a stale ``<id>.windows.json`` (the pair the single-stream exporter wrote).
+Other files in the folder, a bare ``<id>.npz`` without its windows.json among them, are never
+touched.
 
 A ``<id>.npz`` left by the exporter before the two-stream names is deleted (it would be read as a
 duplicate). Episodes recorded before wrist cameras (format 1) are refused with the advice to
@@ -237,13 +239,20 @@ _OWN_SUFFIXES = (".manip.npz", ".nav.npz", ".windows.json")  # the files _export
 def _remove_stale(out_dir: Path, ids: set[str]) -> list[Path]:
     """Delete this exporter's files (``<id>.manip.npz``, ``<id>.nav.npz``, ``<id>.windows.json``) whose
     ``<id>`` is not in ``ids``: episodes dropped from the manifest since an earlier export, which
-    ``from_directory`` would otherwise still train on. Any other file is left alone."""
+    ``from_directory`` would otherwise still train on. A bare ``<id>.npz`` goes with a stale
+    ``<id>.windows.json``: that pair is what the single-stream exporter wrote. Any other file
+    (a bare npz without its windows.json included: it may be a user's) is left alone."""
     stale = []
     for p in sorted(out_dir.iterdir()):
         suffix = next((x for x in _OWN_SUFFIXES if p.name.endswith(x)), None)
-        if suffix and not p.name.startswith(".") and p.is_file() and p.name[: -len(suffix)] not in ids:
-            p.unlink()
-            stale.append(p)
+        if not suffix or p.name.startswith(".") or not p.is_file() or p.name[: -len(suffix)] in ids:
+            continue
+        p.unlink()
+        stale.append(p)
+        bare = out_dir / f"{p.name[: -len(suffix)]}.npz"
+        if suffix == ".windows.json" and bare.is_file():
+            bare.unlink()
+            stale.append(bare)
     return stale
 
 
