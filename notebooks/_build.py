@@ -212,10 +212,11 @@ distinct targets these come from. 0 % is UniWAM-Base.
 
 Here the subset is `uniwam_policy.experiments.select_fraction`: MAP-Data targets (all episodes of a target
 together) ranked by a seeded hash, the first `round(f * n)` kept, so the 25 % subset lies inside the 50 % one.
-Each data directory is one sampler source of weight 1, so the mixture between MAP-Data and the other sources
-and the steps and batch size do not depend on the fraction (the report mixes MAP-Data and the MAP-Bench split
-7:3; a per-source weight for `uniwam-sim train --data` is not there yet, so ours is 1:1 per source). Closed-loop
-scoring on the `map-nav` task from the same seeded starts for every arm, by range.
+As in the report, MAP-Data and the task data are drawn 7:3 (`Study(mixture=(3, 7))`): each data directory is
+one sampler source, and the source weights (`uniwam-sim train --data DIR:WEIGHT`) give the task data (the
+MAP-Bench split and the demos) 3 in total and the MAP-Data subset 7, whatever the fraction, so the mixture and
+the steps and batch size do not depend on it (0 % has no MAP-Data to mix and trains on the task data alone).
+Closed-loop scoring on the `map-nav` task from the same seeded starts for every arm, by range.
 
 **Settings.** `tiny` (default, CI): tiny preset, 30 steps, fractions 0 / 50 / 100 % of the four non-benchmark
 targets of the tiny MAP-Data, two episodes each — numbers mean nothing. `full`: small preset on a GPU, all
@@ -230,7 +231,7 @@ if SETTING == "tiny":
 else:
     scale = {full} | dict(episodes=EPISODES, tasks=("map-nav",))
 study = Study("data_scaling", arms=arms, data=(data["bench_train"], *data["demos_npz"]), mapdata=(data["mapdata_rest"],),
-              seed=0, setting=SETTING, **scale)
+              mixture=(3, 7), seed=0, setting=SETTING, **scale)
 print(f"{{len(arms)}} arms, preset {{study.preset}}, {{study.steps}} steps, {{study.episodes}} episodes on {{study.tasks}}")
 ''',
         "show": 'ex.show(results, x="fraction")',

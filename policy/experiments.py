@@ -29,11 +29,24 @@ an interrupted training (or one stopped by ``max_minutes``) resumes from its dir
 **MAP-Data fraction.** ``Arm(mapdata_fraction=f)`` trains on ``Study.data`` plus a deterministic
 subset of the ``Study.mapdata`` npz files: the MAP-Data targets (episodes of one target form a
 group, as in the report's scaling table) are ranked by a seeded hash and the first
-``round(f * n_targets)`` are kept, so the 25 % subset lies inside the 50 % one. Every ``--data``
-directory is one sampler source of weight 1, so the mixture ratio between MAP-Data and the other
-sources and the number of steps and batch size (the budget) do not depend on ``f``; ``f = 0``
-drops the MAP-Data source. An arm with ``mapdata_fraction=None`` uses the ``mapdata`` directories
-whole.
+``round(f * n_targets)`` are kept, so the 25 % subset lies inside the 50 % one. The subset is one
+sampler source whose weight is the total weight of the ``mapdata`` entries, so the mixture ratio
+between MAP-Data and the other sources and the number of steps and batch size (the budget) do not
+depend on ``f``; ``f = 0`` drops the MAP-Data source. An arm with ``mapdata_fraction=None`` uses
+the ``mapdata`` directories whole.
+
+**Source weights and the mixture ratio.** Each ``--data`` directory is one sampler source with a
+weight alpha_d (default 1; the sampler draws source d with probability alpha_d / sum alpha). A
+``Study.data`` / ``Study.mapdata`` entry may be ``DIR:WEIGHT``, as for ``uniwam-sim train --data``;
+the weight is part of the training cache key. ``Study.mixture=(task, mapdata)`` fixes the ratio of
+the two groups instead: the ``data`` sources then weigh ``task`` in total and the MAP-Data sources
+(the fraction subset, or the ``mapdata`` dirs whole) ``mapdata`` in total, each group split in
+proportion to its entries' own weights. The report's UniWAM-Scaled draws MAP-Data and task data
+7:3, i.e. ``mixture=(3, 7)``: with two task dirs and the subset, ``--data A:1.5 --data B:1.5
+--data SUBSET:7.0``, whatever ``f``. With one group empty (``f = 0``) there is nothing to mix and
+the remaining sources keep their own weights, so the 0 % arm is the same run as a study without a
+mixture. Joint-sampling variants draw sources by window count and ignore the weights (see
+``uniwam_policy.sampler``), so a weighted arm of one is an error.
 
 **Training seed.** ``Arm(train_seed=n)`` trains that arm with seed ``n`` instead of
 ``Study.seed`` (a separate run in the cache) and still scores it from the study's starts, so
@@ -140,7 +153,10 @@ class Study:
     and task (``reference_episodes`` for the zero / expert rows, default the same). All arms are
     evaluated from the same seeded starts (``eval_seed``, default ``seed``). ``env_kwargs`` go to
     the env (e.g. ``{"image_size": (96, 80)}``); ``video`` writes episode 0's nav-camera MP4.
-    ``setting`` is a free label for the scale statement (``tiny``, ``full``).
+    ``setting`` is a free label for the scale statement (``tiny``, ``full``). ``data`` and
+    ``mapdata`` entries may be ``DIR:WEIGHT`` (source weights); ``mixture`` = (task-data share,
+    MAP-Data share), e.g. ``(3, 7)``, fixes the ratio of the two groups' total weights (see the
+    module docstring).
     """
 
     name: str
@@ -165,10 +181,19 @@ class Study:
     env_kwargs: dict = field(default_factory=dict)
     video: bool = False
     setting: str = "custom"
+    mixture: tuple[float, float] | None = None  # (task-data share, MAP-Data share) of the source weights
 
     def __post_init__(self):
         for name in ("data", "mapdata", "tasks", "train_args"):
             object.__setattr__(self, name, _tuple(getattr(self, name)))
+        if self.mixture is not None:
+            object.__setattr__(self, "mixture", _check_mixture(self.mixture))
+        for d in self.data:
+            _parse_spec(d)  # a bad DIR:WEIGHT raises here, not when its arm trains
+        md_weights = {_parse_spec(d)[1] for d in self.mapdata}
+        if len(md_weights) > 1 and any(a.mapdata_fraction not in (None, 0.0) for a in self.arms):
+            raise ValueError(f"a MAP-Data fraction merges the mapdata dirs into one source, so their weights must be "
+                             f"equal; got {list(self.mapdata)}")
         object.__setattr__(self, "arms", tuple(self.arms))
         if not self.arms:
             raise ValueError("a study needs at least one arm")
@@ -215,22 +240,48 @@ def _read_json(path: Path):
     return json.loads(Path(path).read_text())
 
 
+def _parse_spec(spec: str) -> tuple[str, float]:
+    """``DIR[:WEIGHT]`` -> (DIR, WEIGHT), as ``uniwam-sim train --data`` reads it."""
+    from .train import _split_weight
+
+    return _split_weight(str(spec))
+
+
+def _spec(d: str, weight: float) -> str:
+    """The ``--data`` argument of dir ``d`` with source weight ``weight`` (bare ``d`` for 1)."""
+    return d if weight == 1.0 else f"{d}:{weight!r}"
+
+
+def _check_mixture(mixture) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in mixture)
+    except (TypeError, ValueError):
+        raise ValueError(f"mixture must be two numbers (task-data share, MAP-Data share); got {mixture!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
+        raise ValueError(f"mixture shares must be finite and > 0; got {mixture!r}")
+    return a, b
+
+
 def _npz_files(dirs: Sequence[str]) -> list[str]:
-    """Every ``*.npz`` below ``dirs`` (as the training loader reads them), absolute, sorted."""
+    """Every ``*.npz`` below ``dirs`` (``DIR[:WEIGHT]`` entries; as the training loader reads
+    them), absolute, sorted."""
     out = []
-    for d in dirs:
+    for spec in dirs:
+        d = _parse_spec(spec)[0]
         if not os.path.isdir(d):
             raise ValueError(f"data directory not found: {d!r}")
         out += sorted(os.path.abspath(p) for p in glob.glob(os.path.join(d, "**", "*.npz"), recursive=True))
     return out
 
 
-def _data_identity(dirs: Sequence[str]) -> list:
-    """What a training run's data is, for cache keys: per dir, its npz names and sizes."""
+def _data_identity(specs: Sequence[str]) -> list:
+    """What a training run's data is, for cache keys: per ``DIR[:WEIGHT]`` entry, its npz names
+    and sizes, and its source weight where that is not 1 (so unweighted runs keep their keys)."""
     ident = []
-    for d in dirs:
-        files = _npz_files([d])
-        ident.append([[os.path.relpath(f, d), os.path.getsize(f)] for f in files])
+    for spec in specs:
+        d, w = _parse_spec(spec)
+        files = [[os.path.relpath(f, d), os.path.getsize(f)] for f in _npz_files([d])]
+        ident.append(files if w == 1.0 else {"files": files, "weight": w})
     return ident
 
 
@@ -355,17 +406,24 @@ def _log_fn(log):
 
 
 def _arm_data(study: Study, arm: Arm, cache: Path) -> tuple[list[str], dict | None]:
-    data = list(study.data)
+    """The ``--data`` arguments (``DIR`` or ``DIR:WEIGHT``) an arm trains on, and its MAP-Data
+    subset info (None when it uses ``mapdata`` whole). Weights: the entries' own, or under
+    ``study.mixture`` rescaled so each group sums to its share (see the module docstring)."""
+    task = [_parse_spec(d) for d in study.data]
+    mapdata = [_parse_spec(d) for d in study.mapdata]
     frac = None
-    if arm.mapdata_fraction is None:
-        data += list(study.mapdata)
-    else:
-        frac = mapdata_subset(study.mapdata, arm.mapdata_fraction, cache / "subsets", seed=study.seed) \
-            if study.mapdata else {"dir": None, "files": 0, "groups": 0, "total_files": 0, "total_groups": 0,
-                                   "fraction": arm.mapdata_fraction}
-        if frac["dir"]:
-            data.append(frac["dir"])
-    return data, frac
+    if arm.mapdata_fraction is not None:
+        frac = mapdata_subset([d for d, _ in mapdata], arm.mapdata_fraction, cache / "subsets", seed=study.seed) \
+            if mapdata else {"dir": None, "files": 0, "groups": 0, "total_files": 0, "total_groups": 0,
+                             "fraction": arm.mapdata_fraction}
+        mapdata = [(frac["dir"], sum(w for _, w in mapdata))] if frac["dir"] else []
+    if study.mixture is not None and task and mapdata:
+        def scaled(group, share):
+            total = sum(w for _, w in group)
+            return [(d, share * w / total) for d, w in group]
+
+        task, mapdata = scaled(task, study.mixture[0]), scaled(mapdata, study.mixture[1])
+    return [_spec(d, w) for d, w in task + mapdata], frac
 
 
 def _train_key(study: Study, arm: Arm, data: list[str]) -> tuple[str, dict]:
@@ -374,6 +432,10 @@ def _train_key(study: Study, arm: Arm, data: list[str]) -> tuple[str, dict]:
 
     cfg = apply(get_preset(study.preset), *arm.variants).to_dict()
     cfg.pop("name", None)
+    weighted = [d for d in data if _parse_spec(d)[1] != 1.0]
+    if weighted and cfg["train"]["joint_sampling"]:
+        raise ValueError(f"arm {arm.label!r} uses joint sampling, which draws sources by window count and ignores "
+                         f"the source weights of {weighted}")
     spec = {"config": cfg, "preset": study.preset, "data": _data_identity(data), "steps": study.steps,
             "seed": _arm_seed(study, arm), "batch_size": study.batch_size, "tokenizer_steps": study.tokenizer_steps,
             "train_args": list(study.train_args)}

@@ -290,3 +290,108 @@ def test_eval_only_never_trains_and_scores_only_fully_trained_arms(tmp_path, epi
     assert row["status"] == "ok" and row["steps_done"] == 2 and len(fake_eval) == 1
     with pytest.raises(ValueError, match="exclude"):
         ex.run_study(study, tmp_path / "out", train_only=True, eval_only=True)
+
+
+# ------------------------------------------------------------- source weights and mixture
+def _task_dirs(tmp_path, n=2):
+    out = []
+    for k in range(n):
+        d = tmp_path / f"task{k}"
+        d.mkdir()
+        np.savez(d / "demo_0.npz", x=np.zeros(k + 1))
+        out.append(str(d))
+    return out
+
+
+def _weights(specs):
+    from uniwam_policy.train import _split_weight
+
+    return [_split_weight(s) for s in specs]
+
+
+def test_a_3_7_mixture_weighs_the_task_dirs_3_and_mapdata_7_at_every_fraction(tmp_path):
+    a, b = _task_dirs(tmp_path)
+    md, _ = _mapdata_files(tmp_path)
+    arms = [Arm(f"{f}", mapdata_fraction=f) for f in (0.0, 0.25, 1.0)] + [Arm("whole")]
+    study = Study("s", arms=tuple(arms), data=(a, b), mapdata=(str(md),), mixture=(3, 7))
+    for arm in arms[1:]:
+        specs, frac = ex._arm_data(study, arm, tmp_path / "cache")
+        sub = str(md) if arm.mapdata_fraction is None else frac["dir"]
+        assert specs == [f"{a}:1.5", f"{b}:1.5", f"{sub}:7.0"]
+        assert _weights(specs) == [(a, 1.5), (b, 1.5), (sub, 7.0)]
+    # f = 0: nothing to mix, the task data alone with its own weights (the same run as no mixture)
+    specs, frac = ex._arm_data(study, arms[0], tmp_path / "cache")
+    assert specs == [a, b] and frac["dir"] is None
+    plain = Study("s", arms=(arms[0],), data=(a, b), mapdata=(str(md),))
+    assert ex._train_key(study, arms[0], specs)[0] == ex._train_key(plain, arms[0], ex._arm_data(plain, arms[0], tmp_path)[0])[0]
+    # without a mixture every source weighs 1: 1:1:1 per source
+    assert ex._arm_data(plain, arms[2], tmp_path / "cache")[0] == [a, b, ex._arm_data(study, arms[2], tmp_path / "cache")[1]["dir"]]
+    # entries' own weights split their group's share in proportion (task 1:2 -> 1 and 2 of 3)
+    lop = Study("s", arms=(arms[3],), data=(f"{a}:1", f"{b}:2"), mapdata=(f"{md}:5",), mixture=(3, 7))
+    assert _weights(ex._arm_data(lop, arms[3], tmp_path)[0]) == [(a, 1.0), (b, 2.0), (str(md), 7.0)]
+
+
+def test_train_gets_the_weighted_data_args(tmp_path, monkeypatch):
+    import uniwam_policy.train as train
+
+    a, b = _task_dirs(tmp_path)
+    md, _ = _mapdata_files(tmp_path)
+    study = Study("s", arms=(Arm("half", mapdata_fraction=0.5),), data=(a, b), mapdata=(str(md),), mixture=(3, 7))
+    calls = []
+    monkeypatch.setattr(train, "main", lambda argv: calls.append(list(argv)) or 0)
+    specs, frac = ex._arm_data(study, study.arms[0], tmp_path / "cache")
+    ex._train(study, study.arms[0], specs, tmp_path / "run", False, lambda m: None)
+    (argv,) = calls
+    data = [argv[i + 1] for i, x in enumerate(argv) if x == "--data"]
+    assert _weights(data) == [(a, 1.5), (b, 1.5), (frac["dir"], 7.0)]
+
+
+def test_a_dir_weight_entry_round_trips_and_keys_the_training_run(tmp_path):
+    (a,) = _task_dirs(tmp_path, 1)
+    arm = Arm("base")
+
+    def key_of(*data):
+        study = Study("s", arms=(arm,), data=data)
+        specs, _ = ex._arm_data(study, arm, tmp_path)
+        return specs, ex._train_key(study, arm, specs)
+
+    specs, (k05, spec) = key_of(f"{a}:0.5")
+    assert specs == [f"{a}:0.5"] and _weights(specs) == [(a, 0.5)]
+    assert spec["data"] == [{"files": [["demo_0.npz", os.path.getsize(os.path.join(a, "demo_0.npz"))]], "weight": 0.5}]
+    assert ex._npz_files([f"{a}:0.5"]) == ex._npz_files([a])
+    k2, k_bare, k1 = key_of(f"{a}:2")[1][0], key_of(a)[1][0], key_of(f"{a}:1")[1][0]
+    assert len({k05, k2, k_bare}) == 3  # another weight is another run
+    assert k1 == k_bare  # weight 1 is the bare dir: runs cached before weights keep their keys
+    assert key_of(a)[1][1]["data"] == [[["demo_0.npz", os.path.getsize(os.path.join(a, "demo_0.npz"))]]]
+    with pytest.raises(ValueError, match="joint sampling"):  # its sampler would ignore the weights
+        ex._train_key(Study("s", arms=(arm,), data=(f"{a}:2",)), Arm("u", ("a_unified",)), [f"{a}:2"])
+
+
+def test_bad_mixture_or_weight_raises():
+    arm = (Arm("a"),)
+    for bad in ((3,), (3, 7, 1), (0, 7), (-1, 7), (3, float("nan")), (float("inf"), 7), ("x", 7), 3):
+        with pytest.raises(ValueError, match="mixture") as e:
+            Study("s", arms=arm, mixture=bad)
+        assert repr(bad) in str(e.value)
+    assert Study("s", arms=arm, mixture=[3, 7]).mixture == (3.0, 7.0)
+    with pytest.raises(ValueError, match="weight"):
+        Study("s", arms=arm, data=("/no/such/dir:-1",))
+    with pytest.raises(ValueError, match="weights must be equal"):
+        Study("s", arms=(Arm("h", mapdata_fraction=0.5),), mapdata=("/m1:1", "/m2:2"))
+
+
+def test_a_mixture_study_trains_on_the_weighted_sources(tmp_path, episode_dir, fake_eval, spy_train):
+    from uniwam_policy.data import save_episode, synthetic_episodes
+
+    md = tmp_path / "md"
+    md.mkdir()
+    for i, ep in enumerate(synthetic_episodes(2, 0, 40, seed=1, hw=(80, 96))):
+        save_episode(str(md / f"s0-00000-{i:02d}-000.npz"), ep)
+    study = Study("t", arms=(Arm("100%", mapdata_fraction=1.0),), preset="tiny", data=(episode_dir,),
+                  mapdata=(str(md),), mixture=(3, 7), steps=2, tokenizer_steps=1, batch_size=2,
+                  tasks=("map-nav",), episodes=1, setting="tiny")
+    (row,) = ex.run_study(study, tmp_path / "out", log=lambda m: None)["rows"]
+    assert row["status"] == "ok" and row["steps_done"] == 2
+    (argv,) = spy_train
+    data = [argv[i + 1] for i, x in enumerate(argv) if x == "--data"]
+    assert _weights(data) == [(episode_dir, 3.0), (row["mapdata"]["dir"], 7.0)] and data == row["data"]
