@@ -63,6 +63,7 @@ import glob
 import json
 import math
 import os
+from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -163,28 +164,71 @@ def save_episode(path: str, ep: Episode) -> None:
     np.savez_compressed(path, **arrays)
 
 
+CACHE_ENV = "UNIWAM_DATA_CACHE_GB"
+DEFAULT_CACHE_GB = 8.0
+
+
+def _cache_budget(cache_bytes: int | None = None) -> int:
+    """The frame-cache budget of a directory source in bytes: ``cache_bytes`` when given, else
+    ``$UNIWAM_DATA_CACHE_GB`` GiB (default 8 GiB); 0 keeps nothing."""
+    if cache_bytes is None:
+        raw = os.environ.get(CACHE_ENV, "").strip()
+        try:
+            gb = float(raw) if raw else DEFAULT_CACHE_GB
+        except ValueError:
+            gb = float("nan")
+        if not (math.isfinite(gb) and gb >= 0):
+            raise ValueError(f"{CACHE_ENV} must be a number of GiB >= 0 (e.g. 8 or 0.5); got {raw!r}")
+        return int(gb * 2**30)
+    if isinstance(cache_bytes, bool) or not isinstance(cache_bytes, int) or cache_bytes < 0:
+        raise ValueError(f"cache_bytes must be an int >= 0 or None; got {cache_bytes!r}")
+    return cache_bytes
+
+
+def _episode_nbytes(ep: Episode) -> int:
+    """Bytes an episode holds in memory: the sum of its arrays' ``nbytes``."""
+    return sum(v.nbytes for v in ep.values() if isinstance(v, np.ndarray))
+
+
 class _DirSource:
-    def __init__(self, path: str, weight: float = 1.0):
+    """npz episodes of a directory, loaded on first access and kept in a least-recently-used
+    cache of at most ``cache_bytes`` bytes (see :func:`from_directory`)."""
+
+    def __init__(self, path: str, weight: float = 1.0, cache_bytes: int | None = None):
         self.files = sorted(glob.glob(os.path.join(path, "**", "*.npz"), recursive=True))
         if not self.files:
             raise ValueError(f"no *.npz episodes under {path!r}")
         self.name, self.weight = os.path.basename(os.path.normpath(path)), weight
         self.root = path
-        self._cache: dict[int, Episode] = {}
+        self.cache_bytes = _cache_budget(cache_bytes)
+        self._cache: OrderedDict[int, Episode] = OrderedDict()  # least recently used first
+        self._cached_bytes = 0
 
     def __len__(self) -> int:
         return len(self.files)
 
+    def _load(self, i: int) -> Episode:
+        with np.load(self.files[i], allow_pickle=False) as z:
+            ep = {k: z[k] for k in z.files}
+        for k in ("stream", "instruction", "episode_id"):
+            if k in ep:
+                ep[k] = str(ep[k])
+        ep.setdefault("episode_id", episode_id_of(self.files[i], self.root))
+        return validate_episode(ep)
+
     def __getitem__(self, i: int) -> Episode:
-        if i not in self._cache:
-            with np.load(self.files[i], allow_pickle=False) as z:
-                ep = {k: z[k] for k in z.files}
-            for k in ("stream", "instruction", "episode_id"):
-                if k in ep:
-                    ep[k] = str(ep[k])
-            ep.setdefault("episode_id", episode_id_of(self.files[i], self.root))
-            self._cache[i] = validate_episode(ep)
-        return self._cache[i]
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return self._cache[i]
+        ep = self._load(i)
+        n = _episode_nbytes(ep)
+        if n <= self.cache_bytes:  # a larger episode is returned but not kept
+            self._cache[i] = ep
+            self._cached_bytes += n
+            while self._cached_bytes > self.cache_bytes:
+                _, old = self._cache.popitem(last=False)
+                self._cached_bytes -= _episode_nbytes(old)
+        return ep
 
 
 def episode_id_of(file: str, root: str) -> str:
@@ -198,11 +242,20 @@ def episode_id_of(file: str, root: str) -> str:
     return rel
 
 
-def from_directory(path: str, weight: float = 1.0) -> EpisodeSource:
-    """Episodes from ``path/**/*.npz`` (see the data contract above); loaded lazily, cached."""
+def from_directory(path: str, weight: float = 1.0, cache_bytes: int | None = None) -> EpisodeSource:
+    """Episodes from ``path/**/*.npz`` (see the data contract above), loaded on first access.
+
+    Loaded episodes are kept in a least-recently-used cache of at most ``cache_bytes`` bytes,
+    counted as the sum of their arrays' ``nbytes`` (None: ``$UNIWAM_DATA_CACHE_GB`` GiB, default
+    8 GiB; 0 keeps none; the budget is per source, so a run over several directories may hold
+    their sum). When it is full the least recently read episode is dropped and read
+    from disk again when next asked for; an episode larger than the whole budget is returned but
+    not kept. Episodes are read-only: an evicted one is reloaded as a new dict, so callers must
+    not change the dict or its arrays, nor rely on its identity.
+    """
     if not os.path.isdir(path):
         raise ValueError(f"data directory not found: {path!r}")
-    return _DirSource(path, weight)
+    return _DirSource(path, weight, cache_bytes)
 
 
 # --------------------------------------------------------------------------------------------

@@ -50,3 +50,73 @@ def test_manip_absent_arm_and_invisible_tracks_are_masked():
     assert val[:, :10].all() and not val[:, 10:20].any()
     assert not val[:, [22, 23, 25]].any()  # right-arm track u, v and visibility
     assert (tgt[:, 10:20] == 0).all()
+
+
+def _saved(tmp_path, n=3):
+    eps = synthetic_episodes(n, 0, 12, seed=3, hw=(32, 48))
+    for i, ep in enumerate(eps):
+        save_episode(str(tmp_path / f"ep{i}.npz"), ep)
+    return eps
+
+
+def test_frame_cache_is_a_bounded_lru(tmp_path):
+    from uniwam_policy.data import _episode_nbytes
+
+    eps = _saved(tmp_path)
+    size = _episode_nbytes(from_directory(str(tmp_path), cache_bytes=0)[0])
+    assert size == sum(v.nbytes for v in eps[0].values() if isinstance(v, np.ndarray)) > 0
+    src = from_directory(str(tmp_path), cache_bytes=2 * size + size // 2)  # room for two episodes
+    first = src[0]
+    assert src[0] is first  # a hit is the kept dict
+    src[1], src[2]  # noqa: B018 - loading 2 evicts 0, the least recently used
+    assert list(src._cache) == [1, 2] and src._cached_bytes == 2 * size <= src.cache_bytes
+    again = src[0]  # read from disk again, as a new dict with equal arrays; 1 is evicted now
+    assert again is not first and list(src._cache) == [2, 0]
+    for k, v in first.items():
+        if isinstance(v, np.ndarray):
+            np.testing.assert_array_equal(v, again[k])
+        else:
+            assert v == again[k]
+    src[2]  # noqa: B018 - a hit moves 2 to the back: 0 goes next
+    src[1]  # noqa: B018
+    assert list(src._cache) == [2, 1] and src._cached_bytes <= src.cache_bytes
+
+
+def test_an_episode_over_the_budget_is_returned_but_not_kept(tmp_path):
+    eps = _saved(tmp_path, 1)
+    src = from_directory(str(tmp_path), cache_bytes=1000)  # an episode is ~55 kB of frames
+    ep = src[0]
+    np.testing.assert_array_equal(ep["frames"], eps[0]["frames"])
+    assert not src._cache and src._cached_bytes == 0 and src[0] is not ep
+
+
+def test_cache_budget_from_the_environment(tmp_path, monkeypatch):
+    _saved(tmp_path, 1)
+    monkeypatch.delenv("UNIWAM_DATA_CACHE_GB", raising=False)
+    assert from_directory(str(tmp_path)).cache_bytes == 8 * 2**30
+    monkeypatch.setenv("UNIWAM_DATA_CACHE_GB", "0.5")
+    assert from_directory(str(tmp_path)).cache_bytes == 2**29
+    assert from_directory(str(tmp_path), cache_bytes=123).cache_bytes == 123  # the argument wins
+    for bad in ("lots", "-1", "nan", "inf"):
+        monkeypatch.setenv("UNIWAM_DATA_CACHE_GB", bad)
+        with pytest.raises(ValueError, match=f"UNIWAM_DATA_CACHE_GB must be a number of GiB >= 0.*got '{bad}'"):
+            from_directory(str(tmp_path))
+    with pytest.raises(ValueError, match="cache_bytes"):
+        from_directory(str(tmp_path), cache_bytes=-1)
+
+
+def test_sampling_through_an_evicting_cache_gives_the_same_windows(tmp_path):
+    from uniwam_policy.config import get_preset
+    from uniwam_policy.sampler import StreamSampler
+
+    eps = synthetic_episodes(2, 2, 40, seed=4, hw=(32, 48))
+    for i, ep in enumerate(eps):
+        save_episode(str(tmp_path / f"ep{i}.npz"), ep)
+    cfg = get_preset("tiny")
+    kept, none = (StreamSampler([from_directory(str(tmp_path), cache_bytes=c)], cfg) for c in (None, 0))
+    a, b = kept.sample(np.random.default_rng(0), 6), none.sample(np.random.default_rng(0), 6)
+    for wa, wb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(wa.frames, wb.frames)
+        np.testing.assert_array_equal(wa.target, wb.target)
+        np.testing.assert_array_equal(wa.state, wb.state)
+    assert not none.sources[0]._cache and len(kept.sources[0]._cache) == 4
