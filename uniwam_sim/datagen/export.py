@@ -38,6 +38,13 @@ rerun ``demos`` (see :mod:`.demos`); labels must belong to the current recording
     videos/observation.images.<wrist role>/...  one video feature per wrist camera
     videos/observation.images.nav/...           mobile tasks: the nav camera
 
+Mobile tasks (``mm-*``, episodes with the nav stream) add the nav-stream columns per frame:
+``observation.base_pose`` (x, y [m], yaw [rad], world), ``observation.nav_bbox`` (4, normalized
+image coordinates of the nav camera), ``observation.nav_map_uv`` (2, likewise) with their
+``*_valid`` flags, and ``action.base_delta``: the next frame's base pose in the current base frame
+(dx, dy [m], dtheta [rad]; zeros on the last frame). A dataset holds mobile or fixed episodes, not
+both. Every parquet column is stored in the dtype its ``meta/info.json`` feature declares.
+
 Parquet needs ``pyarrow`` (not a dependency of uniwam-sim: install it to export).
 """
 
@@ -50,6 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import se2
 from ..errors import UniwamError
 from ..fileio import process_map, sha256_file, write_text_atomic
 from .windows import WindowRule, split_windows
@@ -279,7 +287,29 @@ def _video_key(rec: Recording, role: str) -> str:
     return "observation.images.main" if role == rec.roles["main"] else f"observation.images.{role}"
 
 
+_NAV_COLS = ("observation.base_pose", "observation.nav_bbox", "observation.nav_bbox_valid", "observation.nav_map_uv",
+             "observation.nav_map_uv_valid", "action.base_delta")
+_NAV_FLOAT_COLS = ("observation.base_pose", "observation.nav_bbox", "observation.nav_map_uv", "action.base_delta")  # with stats
+
+
+def _nav_columns(nav: dict) -> dict[str, list]:
+    """The nav-stream columns of one mobile episode (``episode_arrays(...)["nav"]``), one entry per
+    frame: base pose (x, y [m], yaw [rad], world), bbox / map_uv (normalized image coordinates)
+    and their validity (int 0/1), and ``action.base_delta``, the pose of frame t+1 in the base frame
+    of frame t (dx, dy [m], dtheta [rad]), zeros on the last frame."""
+    pose = np.asarray(nav["base_pose"], np.float32)
+    delta = np.zeros_like(pose)
+    delta[:-1] = se2.relative(pose[:-1], pose[1:])
+    return {"observation.base_pose": list(pose), "observation.nav_bbox": list(np.asarray(nav["bbox"], np.float32)),
+            "observation.nav_bbox_valid": [int(v) for v in nav["bbox_valid"]],
+            "observation.nav_map_uv": list(np.asarray(nav["map_uv"], np.float32)),
+            "observation.nav_map_uv_valid": [int(v) for v in nav["map_uv_valid"]], "action.base_delta": list(delta)}
+
+
 def export_lerobot(data_dir, out_dir, repo_id: str = "uniwam-sim/demos") -> Path:
+    """Write the manifest's labelled episodes to ``out_dir`` as a LeRobotDataset v3 (layout and
+    columns in the module docstring); returns ``out_dir``. All episodes must share the cameras,
+    image size and kind (mobile or fixed): another raises :class:`ExportError` naming it."""
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -300,11 +330,21 @@ def export_lerobot(data_dir, out_dir, repo_id: str = "uniwam-sim/demos") -> Path
     keys: list[str] = []
     gidx = 0
     H = W = None
+    mobile = None  # the first episode's kind: every episode must be of it
     try:
         for e, row in enumerate(rows):
             rec = Recording(data_dir / row["path"])
             a = episode_arrays(rec, sha256=row.get("sha256"), compose=False)
             T = len(a["eef"])
+            if mobile is None:
+                mobile = a["nav"] is not None
+                if mobile:
+                    cols |= {k: [] for k in _NAV_COLS}
+            elif (a["nav"] is not None) != mobile:
+                kind = ("fixed (no nav stream)", "mobile (nav stream)")
+                raise ExportError(f"{row['id']} ({row.get('task')}) is a {kind[not mobile]} episode but the first episode "
+                                  f"{rows[0]['id']} ({rows[0].get('task')}) is {kind[mobile]}; a dataset's columns must "
+                                  f"be the same in every episode: export mobile and fixed tasks to separate datasets")
             ti = tasks.setdefault(a["instruction"], len(tasks))
             roles = {_video_key(rec, r): r for r in rec.view_roles}
             if not writers:
@@ -331,6 +371,9 @@ def export_lerobot(data_dir, out_dir, repo_id: str = "uniwam-sim/demos") -> Path
             cols["episode_index"] += [e] * T
             cols["index"] += list(range(gidx, gidx + T))
             cols["task_index"] += [ti] * T
+            if mobile:
+                for k, v in _nav_columns(a["nav"]).items():
+                    cols[k] += v
             v0 = gidx / FPS
             ep = {"episode_index": e, "tasks": [a["instruction"]], "length": T, "data/chunk_index": 0, "data/file_index": 0,
                   "dataset_from_index": gidx, "dataset_to_index": gidx + T}
@@ -342,8 +385,6 @@ def export_lerobot(data_dir, out_dir, repo_id: str = "uniwam-sim/demos") -> Path
     finally:
         for wr in writers.values():
             wr.close()
-    table = pa.table({k: [np.asarray(x).tolist() if np.ndim(x) else x for x in v] for k, v in cols.items()})
-    pq.write_table(table, out / "data" / "chunk-000" / "file-000.parquet")
     pq.write_table(pa.Table.from_pylist(eps), out / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     pq.write_table(pa.table({"task_index": list(tasks.values()), "task": list(tasks)}), out / "meta" / "tasks.parquet")
     S = len(cols["observation.state"][0]) if gidx else 0
@@ -360,15 +401,30 @@ def export_lerobot(data_dir, out_dir, repo_id: str = "uniwam-sim/demos") -> Path
         "index": {"dtype": "int64", "shape": [1], "names": None},
         "task_index": {"dtype": "int64", "shape": [1], "names": None},
     }
+    if mobile:
+        features |= {
+            "observation.base_pose": {"dtype": "float32", "shape": [3], "names": ["x", "y", "yaw"]},
+            "observation.nav_bbox": {"dtype": "float32", "shape": [4], "names": ["u0", "v0", "u1", "v1"]},
+            "observation.nav_bbox_valid": {"dtype": "int64", "shape": [1], "names": None},
+            "observation.nav_map_uv": {"dtype": "float32", "shape": [2], "names": ["u", "v"]},
+            "observation.nav_map_uv_valid": {"dtype": "int64", "shape": [1], "names": None},
+            "action.base_delta": {"dtype": "float32", "shape": [3], "names": ["dx", "dy", "dtheta"]},
+        }
     info = {"codebase_version": "v3.0", "robot_type": rows[0]["embodiment"] if rows else None, "total_episodes": len(eps),
             "total_frames": gidx, "total_tasks": len(tasks), "chunks_size": 1000, "data_files_size_in_mb": 100,
             "video_files_size_in_mb": 500, "fps": FPS, "splits": {"train": f"0:{len(eps)}"},
             "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
             "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4", "features": features,
             "repo_id": repo_id}
+    # each column stored in the dtype its feature declares (float32, not the double of a Python float)
+    arrow = {"float32": pa.float32(), "int64": pa.int64()}
+    table = pa.table({k: pa.array([np.asarray(x).tolist() if np.ndim(x) else x for x in v],
+                                  arrow[features[k]["dtype"]] if features[k]["shape"] == [1]
+                                  else pa.list_(arrow[features[k]["dtype"]])) for k, v in cols.items()})
+    pq.write_table(table, out / "data" / "chunk-000" / "file-000.parquet")
     (out / "meta" / "info.json").write_text(json.dumps(info, indent=1))
     stats = {}
-    for k in ("observation.state", "action", "observation.eef_tracks"):
+    for k in ("observation.state", "action", "observation.eef_tracks") + (_NAV_FLOAT_COLS if mobile else ()):
         x = np.asarray(cols[k], np.float64)
         stats[k] = {"mean": x.mean(0).tolist(), "std": x.std(0).tolist(), "min": x.min(0).tolist(), "max": x.max(0).tolist(),
                     "count": [len(x)]}
