@@ -130,6 +130,32 @@ def test_one_mobile_demo_gives_a_nav_and_a_manip_episode(mm):
     nw = [w for w in wins if w["stream"] == "nav"]
     assert nw[0]["active"] and all(not w["active"] and w["weight"] == 0.15 for w in nw if w["start"] >= n_nav)
     assert {w["stream"] for w in wins} == {"nav", "manip"} and len(nw) == len(wins) - len(nw)
+    # The manip frames' active flag marks the frames at which an arm moves: none while the base
+    # drives with the arms still (16-frame windows once flagged ~15 driving frames before them).
+    act = manip["active"]
+    assert act[n_nav:].any() and not act[: n_nav - 1].any()
+
+
+def test_moving_frames_marks_the_frames_at_which_an_arm_moves():
+    from uniwam_sim.datagen.windows import moving_frames
+
+    T = 60
+    T_be = np.tile(np.eye(4), (T, 2, 1, 1))  # (T, 2 arms, 4, 4)
+    grip = np.ones((T, 2))
+    T_be[20:31, 0, 0, 3] = np.linspace(0.0, 0.05, 11)  # arm 0 moves 5 mm a frame, frames 20..30
+    T_be[31:, 0, 0, 3] = 0.05
+    T_be[:, 1, 0, 3] = 1e-5 * np.random.default_rng(0).standard_normal(T)  # arm 1 jitters, 10 um
+    grip[45:, 1] = 0.0  # arm 1 closes its gripper at frame 45
+    a, b = np.deg2rad(np.arange(T) * 2.0), np.zeros(T)  # and a pure wrist turn, 2 deg a frame, 50..54
+    b[50:55] = a[50:55] - a[50]
+    b[55:] = b[54]
+    c, s = np.cos(b), np.sin(b)
+    T_be[:, 0, 0, 0], T_be[:, 0, 0, 1], T_be[:, 0, 1, 0], T_be[:, 0, 1, 1] = c, -s, s, c
+    act = moving_frames(T_be, grip)
+    assert act.shape == (T,) and act.dtype == bool
+    assert np.flatnonzero(act).tolist() == [*range(20, 31), 44, 45, *range(50, 55)]
+    with pytest.raises(ValueError, match=r"\(T, A, 4, 4\)"):
+        moving_frames(T_be[:, :, :3], grip)
 
 
 def test_npz_export_is_deterministic(mm, tmp_path):

@@ -9,7 +9,7 @@
   hw)``, the very function the policy calls on the env's observation at inference (main view on
   top, wrist panels below; ``hw`` = ``canvas_hw``, by default the recorded (height, width)), eef
   (T, 20) in the main camera frame, arm_mask, tracks (T, 4), track_vis (T, 2), state, instruction,
-  active (the frame lies in an active manipulation window);
+  active (an arm moves at the frame: :func:`.windows.moving_frames`);
 - ``<id>.nav.npz`` (stream ``nav``, tasks with the nav stream, i.e. ``mm-*``): ``frames`` = the
   nav camera through ``obs_canvas(obs, "nav", hw)``, base_pose (T, 3) world, state, bbox (T, 4)
   of the target piece and map_uv (T, 2) of the task's MAP in the nav camera (clipped to [0, 1]),
@@ -60,7 +60,7 @@ import numpy as np
 from .. import se2
 from ..errors import UniwamError
 from ..fileio import process_map, sha256_file, write_text_atomic
-from .windows import WindowRule, split_windows
+from .windows import WindowRule, moving_frames, split_windows
 
 __all__ = ["ExportError", "Recording", "episode_arrays", "export_lerobot", "export_npz"]
 
@@ -176,14 +176,12 @@ def episode_arrays(path, canvas_hw: tuple[int, int] | None = None, *, sha256: st
         cmd = np.array([t["gripper_cmd"] for t in ticks], np.float32)  # (T, A)
         for i in range(A):
             eef[:, 10 * i + 9] = cmd[:, i]
-    eef_base = np.array([[np.asarray(a["T_base_eef"])[:3, 3] for a in t["arms"]] for t in ticks])  # (T, A, 3)
+    T_base_eef = np.array([[a["T_base_eef"] for a in t["arms"]] for t in ticks], float)  # (T, A, 4, 4)
+    eef_base = T_base_eef[:, :, :3, 3]  # (T, A, 3)
     grip = eef.reshape(T, 2, 10)[:, :A, 9]
     mobile = "nav" in meta["streams"]
     wins = split_windows(base if mobile else None, eef_base, grip, WindowRule(horizon=16, stride=1))
-    active = np.zeros(T, bool)
-    for w in wins:
-        if w.stream == "manip" and w.active:
-            active[w.start:w.end] = True
+    active = moving_frames(T_base_eef, grip)
     # main camera in the robot root (base) frame, per tick: what a base-frame policy variant
     # (uniwam_policy.variants "eef_base") uses to move its targets in and out of the camera frame
     T_base_cam = np.array([t["T_ref_cam"] for t in ticks], np.float32)  # (T, 4, 4)

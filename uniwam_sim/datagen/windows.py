@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["IDLE_WEIGHT", "Window", "WindowRule", "sampling_probabilities", "split_windows"]
+__all__ = ["IDLE_WEIGHT", "Window", "WindowRule", "moving_frames", "sampling_probabilities", "split_windows"]
 
 IDLE_WEIGHT = {"manip": 0.20, "nav": 0.15}
 
@@ -63,6 +63,37 @@ def _moves_arm(eef_pos: np.ndarray, grip: np.ndarray, rule: WindowRule) -> bool:
     d = np.linalg.norm(eef_pos - eef_pos[0], axis=-1).max()
     g = np.abs(grip - grip[0]).max() if grip.size else 0.0
     return bool(d > rule.eef_eps_m or g > rule.grip_eps)
+
+
+def moving_frames(T_base_eef: np.ndarray, grip: np.ndarray, *, step_m: float = 5e-4, step_rad: float = 0.01,
+                  step_grip: float = 0.01) -> np.ndarray:
+    """(T,) bool: frame t is one at which an arm moves, i.e. between t-1 and t or between t and
+    t+1 some end effector moves by more than ``step_m`` (m) or turns by more than ``step_rad``
+    (rad) in its arm's base frame, or its gripper target changes by more than ``step_grip``.
+
+    ``T_base_eef``: (T, A, 4, 4); ``grip``: (T, A). The per-frame ``active`` flag of an exported
+    episode: a window is active exactly when one of its frames is (``uniwam_policy.sampler``). The
+    thresholds sit well below the scripted experts' slowest motion (about 2 mm and 0.08 rad per
+    frame at 15 fps) and well above a held arm's jitter. Flagging every frame of a 16-frame active
+    window instead, as the exporter once did, widened the active span by up to 15 frames on each
+    side of a motion and so counted idle windows next to it as active.
+    """
+    T_base_eef, grip = np.asarray(T_base_eef, float), np.asarray(grip, float)
+    if T_base_eef.ndim != 4 or T_base_eef.shape[2:] != (4, 4) or grip.shape != T_base_eef.shape[:2]:
+        raise ValueError(f"need T_base_eef (T, A, 4, 4) and grip (T, A); got {T_base_eef.shape} and {grip.shape}")
+    T = len(T_base_eef)
+    step = np.zeros(max(T - 1, 0), bool)  # step[t]: something moves between t and t+1
+    if T > 1:
+        d_pos = np.linalg.norm(np.diff(T_base_eef[:, :, :3, 3], axis=0), axis=-1)  # (T-1, A)
+        R0, R1 = T_base_eef[:-1, :, :3, :3], T_base_eef[1:, :, :3, :3]
+        cos = (np.einsum("taji,taji->ta", R0, R1) - 1.0) / 2.0  # trace(R0^T R1) = 1 + 2 cos(angle)
+        d_rot = np.arccos(np.clip(cos, -1.0, 1.0))
+        d_grip = np.abs(np.diff(grip, axis=0))
+        step = ((d_pos > step_m) | (d_rot > step_rad) | (d_grip > step_grip)).any(axis=1)
+    out = np.zeros(T, bool)
+    out[:-1] |= step
+    out[1:] |= step
+    return out
 
 
 def split_windows(base_pose=None, eef_pos=None, grip=None, rule: WindowRule = WindowRule()) -> list[Window]:
