@@ -145,6 +145,11 @@ class ModelConfig:
     nav_aux_bbox: bool = True  # False: the target-box aux dims are removed from the nav vector
     nav_aux_map: bool = True  # False: the projected-MAP aux dims are removed from the nav vector
     manip_frame: str = "camera"  # one of MANIP_FRAMES
+    # In mobile manipulation (both streams active) the nav canvas also carries the wrist panels
+    # below the nav view, as the report's nav stream observes the wrist cameras to track the arms
+    # during the approach; MAP navigation keeps the nav view alone. Configs saved before this
+    # field load with False (their nav rows never saw wrist panels).
+    nav_wrists: bool = True
 
     def __post_init__(self) -> None:
         for n in (
@@ -164,7 +169,7 @@ class ModelConfig:
             if getattr(self, n) not in valid:
                 raise ValueError(f"{n} must be one of {', '.join(map(repr, valid))}, got "
                                  f"{getattr(self, n)!r}")
-        for n in ("nav_aux_bbox", "nav_aux_map"):
+        for n in ("nav_aux_bbox", "nav_aux_map", "nav_wrists"):
             if not isinstance(getattr(self, n), (bool, np.bool_)):
                 raise ValueError(f"{n} must be a bool, got {getattr(self, n)!r}")
 
@@ -258,10 +263,13 @@ class UniWAMConfig:
         for k in ("canvas_hw", "hidden"):
             if k in tok:
                 tok[k] = tuple(tok[k])
+        model = dict(d.get("model", {}))
+        if model:
+            model.setdefault("nav_wrists", False)  # saved before the field: nav rows without wrists
         return cls(
             name=d.get("name", "custom"),
             tokenizer=TokenizerConfig(**tok),
-            model=ModelConfig(**d.get("model", {})),
+            model=ModelConfig(**model),
             train=TrainConfig(**d.get("train", {})),
         )
 

@@ -6,7 +6,7 @@ one frame, 15 Hz.
 
 Navigation episode (``stream="nav"``)::
 
-    frames        uint8   (T, 320, 384, 3)  nav camera
+    frames        uint8   (T, 320, 384, 3)  nav camera (with wrist panels below where nav_wrists)
     base_pose     float32 (T, 3)            world (x, y, theta)
     state         float32 (T, S)            proprioception (S <= ModelConfig.state_dim)
     bbox          float32 (T, 4)            target box (u0, v0, u1, v1) in [0, 1]
@@ -14,6 +14,8 @@ Navigation episode (``stream="nav"``)::
     map_uv        float32 (T, 2)            projected MAP, normalised
     map_uv_valid  bool    (T,)
     instruction   str
+    nav_wrists    bool    ()                optional: the frames carry the wrist panels (mobile-
+                                            manipulation demos); must equal ModelConfig.nav_wrists
 
 Manipulation episode (``stream="manip"``)::
 
@@ -385,6 +387,12 @@ def make_window(ep: Episode, t: int, cfg: UniWAMConfig, partner: Episode | None 
     T = ep["frames"].shape[0]
     if not 0 <= t < T:
         raise ValueError(f"window start {t} outside episode of length {T}")
+    if "nav_wrists" in ep and bool(ep["nav_wrists"]) != cfg.model.nav_wrists:
+        have = "with" if bool(ep["nav_wrists"]) else "without"
+        raise ValueError(f"episode {ep.get('episode_id', '?')!r} has nav frames {have} wrist panels but the model "
+                         f"config has nav_wrists={cfg.model.nav_wrists} (ModelConfig.nav_wrists); the policy composes "
+                         f"its nav canvas by that flag, so the frames must match it: train a config with "
+                         f"nav_wrists={bool(ep['nav_wrists'])} or export the demos with the matching layout")
     fi, lat_ok = _frame_idx(t, T, cfg)
     H = cfg.model.horizon
     tgt, val = window_targets(ep, t, H, cfg)
@@ -589,19 +597,30 @@ def compose_canvas(main: np.ndarray, wrists: Sequence[np.ndarray] = (),
     return canvas
 
 
-def obs_canvas(obs: dict, stream: str, hw: tuple[int, int]) -> np.ndarray:
-    """Canvas of ``stream`` from an env observation dict (see ``uniwam_policy.Policy``)."""
+WRIST_ROLES = ("wrist_left", "wrist_right", "wrist")  # panel order, left to right
+
+
+def obs_canvas(obs: dict, stream: str, hw: tuple[int, int], *, nav_wrists: bool = False) -> np.ndarray:
+    """Canvas of ``stream`` from an env observation dict (see ``uniwam_policy.Policy``).
+
+    manip: the manipulation (or main) view with the wrist panels below; nav: the nav view alone,
+    or with ``nav_wrists`` the nav view with the wrist panels below (mobile manipulation, where
+    the report's nav stream also observes the wrist cameras; the images must include them).
+    """
     imgs = obs.get("images")
     if not isinstance(imgs, dict) or not imgs:
         raise ValueError("obs['images'] must be a non-empty dict of role -> uint8 image")
+    wrists = [imgs[r] for r in WRIST_ROLES if r in imgs]
     if stream == "nav":
         if "nav" not in imgs:
             raise ValueError(f"nav stream needs an 'nav' image; got roles {sorted(imgs)}")
-        return compose_canvas(imgs["nav"], (), hw)
+        if nav_wrists and not wrists:
+            raise ValueError(f"a nav canvas with wrist panels needs a wrist image ({', '.join(WRIST_ROLES)}); "
+                             f"got roles {sorted(imgs)}")
+        return compose_canvas(imgs["nav"], wrists if nav_wrists else (), hw)
     main = imgs.get("manip", imgs.get("main"))
     if main is None:
         raise ValueError(f"manip stream needs a 'manip' or 'main' image; got {sorted(imgs)}")
-    wrists = [imgs[r] for r in ("wrist_left", "wrist_right", "wrist") if r in imgs]
     return compose_canvas(main, wrists, hw)
 
 

@@ -164,7 +164,9 @@ class UniWAMPolicy:
         lay = self.layout
         counts = {s: (1 if s in self.streams else 0) for s in pack_order()}
         rows = [s for s in pack_order() if counts[s]]
-        canv = np.stack([obs_canvas(obs, s, hw) for s in rows])  # (B, H, W, 3)
+        # mobile manipulation: the nav row sees the wrist panels too (ModelConfig.nav_wrists)
+        nav_wrists = self.cfg.model.nav_wrists and "manip" in self.streams
+        canv = np.stack([obs_canvas(obs, s, hw, nav_wrists=nav_wrists) for s in rows])  # (B, H, W, 3)
         frame = frames_to_float(torch.from_numpy(canv), hw).to(self.device)  # (B, 3, H, W)
         instr = obs.get("instruction", "")
         if not isinstance(instr, str):

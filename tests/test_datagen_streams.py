@@ -90,7 +90,7 @@ def test_exported_canvases_equal_obs_canvas_of_the_replayed_env(mm):
             t = env.ticks
             assert set(obs["images"]) == {"nav", "manip", "wrist_left", "wrist_right"}
             np.testing.assert_array_equal(manip["frames"][t], obs_canvas(obs, "manip", (H, W)))
-            np.testing.assert_array_equal(nav["frames"][t], obs_canvas(obs, "nav", (H, W)))
+            np.testing.assert_array_equal(nav["frames"][t], obs_canvas(obs, "nav", (H, W), nav_wrists=True))
             np.testing.assert_allclose(manip["state"][t], obs["state"], atol=1e-6)
             # the exported extrinsic is the one a base-frame policy reads from the observation
             np.testing.assert_allclose(manip["T_base_cam"][t], obs["T_base_cam"], atol=1e-5)
@@ -101,6 +101,9 @@ def test_exported_canvases_equal_obs_canvas_of_the_replayed_env(mm):
     # The canvas really carries the wrist panels: its bottom quarter is not the main view's.
     main_only = obs_canvas({"images": {"manip": obs["images"]["manip"]}}, "manip", (H, W))
     assert np.abs(manip["frames"][-1][3 * H // 4:].astype(int) - main_only[3 * H // 4:]).mean() > 5
+    # ... and so does the nav canvas of a mobile-manipulation demo (the report's nav stream sees the wrists)
+    nav_only = obs_canvas(obs, "nav", (H, W))
+    assert bool(nav["nav_wrists"]) and np.abs(nav["frames"][-1][3 * H // 4:].astype(int) - nav_only[3 * H // 4:]).mean() > 5
 
 
 def test_one_mobile_demo_gives_a_nav_and_a_manip_episode(mm):

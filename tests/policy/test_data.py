@@ -120,3 +120,19 @@ def test_sampling_through_an_evicting_cache_gives_the_same_windows(tmp_path):
         np.testing.assert_array_equal(wa.target, wb.target)
         np.testing.assert_array_equal(wa.state, wb.state)
     assert not none.sources[0]._cache and len(kept.sources[0]._cache) == 4
+
+
+def test_a_window_refuses_nav_frames_of_the_other_wrist_layout():
+    from uniwam_policy.config import get_preset
+    from uniwam_policy.data import make_window
+
+    cfg = get_preset("tiny")  # nav_wrists=True
+    ep = synthetic_episodes(1, 0, 40, seed=0, hw=cfg.tokenizer.canvas_hw)[0]
+    make_window(ep, 0, cfg)  # MAP-style nav data carries no flag: accepted under either layout
+    make_window({**ep, "nav_wrists": np.array(True)}, 0, cfg)
+    with pytest.raises(ValueError, match="without wrist panels.*nav_wrists=True"):
+        make_window({**ep, "nav_wrists": np.array(False), "episode_id": "demo/7"}, 0, cfg)
+    old = cfg.replace(model={"nav_wrists": False})
+    make_window({**ep, "nav_wrists": np.array(False)}, 0, old)
+    with pytest.raises(ValueError, match="with wrist panels"):
+        make_window({**ep, "nav_wrists": np.array(True)}, 0, old)

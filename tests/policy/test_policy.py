@@ -92,3 +92,48 @@ def test_policy_package_does_not_import_simulator():
             "'dm_control', 'mink')]; print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_in_mobile_manipulation_the_nav_row_sees_the_wrist_panels(tiny_ckpt, obs, tmp_path, monkeypatch):
+    """ModelConfig.nav_wrists: with both streams the nav canvas carries the wrist panels (the
+    report's nav stream observes the wrists in mobile manipulation); a nav-only policy, or a
+    config saved before the field, composes the nav view alone."""
+    import json
+    import shutil
+
+    import uniwam_policy.policy as policy_module
+    from uniwam_policy.config import UniWAMConfig
+    from uniwam_policy.data import obs_canvas
+
+    seen = []  # (stream, canvas) of every canvas the policy composed
+
+    def spy(o, stream, hw, **kw):
+        c = obs_canvas(o, stream, hw, **kw)
+        seen.append((stream, c))
+        return c
+
+    monkeypatch.setattr(policy_module, "obs_canvas", spy)
+
+    def nav_canvas(path, streams):
+        seen.clear()
+        load_policy(path, streams=streams).infer(obs)
+        return next(c for s, c in seen if s == "nav")
+
+    hw = get_preset("tiny").tokenizer.canvas_hw
+    bottom = slice(3 * hw[0] // 4, None)
+    nav_alone = obs_canvas(obs, "nav", hw)
+    with_wrists = obs_canvas(obs, "nav", hw, nav_wrists=True)
+    assert np.abs(with_wrists[bottom].astype(int) - nav_alone[bottom]).mean() > 20  # the panels are there
+    assert get_preset("tiny").model.nav_wrists
+    np.testing.assert_array_equal(nav_canvas(tiny_ckpt, ["nav", "manip"]), with_wrists)
+    np.testing.assert_array_equal(nav_canvas(tiny_ckpt, ["nav"]), nav_alone)
+    # a checkpoint whose config predates the field loads with nav_wrists=False
+    old = tmp_path / "old"
+    shutil.copytree(tiny_ckpt, old)
+    cfg = json.loads((old / "config.json").read_text())
+    del cfg["model"]["nav_wrists"]
+    (old / "config.json").write_text(json.dumps(cfg))
+    assert UniWAMConfig.from_dict(cfg).model.nav_wrists is False
+    np.testing.assert_array_equal(nav_canvas(str(old), ["nav", "manip"]), nav_alone)
+    with pytest.raises(ValueError, match="wrist image"):
+        obs_canvas({"images": {"nav": obs["images"]["nav"]}}, "nav", hw, nav_wrists=True)

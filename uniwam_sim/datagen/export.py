@@ -11,7 +11,9 @@
   (T, 20) in the main camera frame, arm_mask, tracks (T, 4), track_vis (T, 2), state, instruction,
   active (an arm moves at the frame: :func:`.windows.moving_frames`);
 - ``<id>.nav.npz`` (stream ``nav``, tasks with the nav stream, i.e. ``mm-*``): ``frames`` = the
-  nav camera through ``obs_canvas(obs, "nav", hw)``, base_pose (T, 3) world, state, bbox (T, 4)
+  nav camera with the wrist panels below it through ``obs_canvas(obs, "nav", hw, nav_wrists=True)`` (the
+  report's nav stream observes the wrist cameras in mobile manipulation; ``nav_wrists`` = True is
+  stored), base_pose (T, 3) world, state, bbox (T, 4)
   of the target piece and map_uv (T, 2) of the task's MAP in the nav camera (clipped to [0, 1]),
   bbox_valid / map_uv_valid, instruction. It spans the whole trajectory, like the nav windows of
   :func:`.windows.split_windows`: windows where the base drives are active, those of the
@@ -120,14 +122,20 @@ class Recording:
         """``{role: image}`` of frame ``t``: the ``obs["images"]`` the env would have returned."""
         return {r: self.image(r, t) for r in (self.view_roles if roles is None else roles)}
 
+    @property
+    def nav_wrists(self) -> bool:
+        """Whether the nav canvas carries the wrist panels: a mobile recording with wrist cameras
+        (mobile manipulation, where the report's nav stream also observes the wrists)."""
+        return bool(self.roles.get("nav") and self.roles["wrists"])
+
     def canvases(self, stream: str, hw: tuple[int, int]) -> np.ndarray:
-        """(T, H, W, 3) uint8: ``obs_canvas(obs, stream, hw)`` of every frame."""
+        """(T, H, W, 3) uint8: ``obs_canvas(obs, stream, hw, nav_wrists=self.nav_wrists)`` of every frame."""
         from uniwam_policy.data import obs_canvas
 
-        roles = [self.roles["main"], *self.roles["wrists"]] if stream == "manip" else [self.roles["nav"]]
+        roles = [self.roles["main"] if stream == "manip" else self.roles["nav"], *self.roles["wrists"]]
         out = np.empty((len(self), *hw, 3), np.uint8)
         for t in range(len(self)):
-            out[t] = obs_canvas({"images": self.images(t, roles)}, stream, hw)
+            out[t] = obs_canvas({"images": self.images(t, roles)}, stream, hw, nav_wrists=self.nav_wrists)
         return out
 
 
@@ -198,7 +206,7 @@ def episode_arrays(path, canvas_hw: tuple[int, int] | None = None, *, sha256: st
                "bbox_valid": np.array([x["bbox_valid"] for x in lab], bool),
                "map_uv": np.clip(np.array([x["map_uv"] for x in lab], np.float32), 0, 1),
                "map_uv_valid": np.array([x["map_uv_valid"] for x in lab], bool),
-               "instruction": meta["instruction"]}
+               "instruction": meta["instruction"], "nav_wrists": np.array(rec.nav_wrists)}
         if compose:
             nav["frames"] = rec.canvases("nav", hw)
         out["nav"] = nav
