@@ -78,14 +78,14 @@ def test_joint_sampling_draws_both_streams_of_a_trajectory_at_one_frame(paired):
         picks = s.draw(rng, B)
         assert len(picks) == B
         pairs = [picks[i: i + 2] for i in range(0, B - 1, 2)]
-        for (d, e, t), (d2, e2, t2) in pairs:  # the nav row and the manip row of one sample
+        for (_, e, t), (_, e2, t2) in pairs:  # the nav row and the manip row of one sample
             assert t == t2 and paired[e]["episode_id"] == paired[e2]["episode_id"]
             assert {paired[e]["stream"], paired[e2]["stream"]} == {"nav", "manip"}
     # under a joint-vector layout every row of a pair is supervised on both streams
-    from uniwam_policy.data import collate, compute_norm_stats
-    from uniwam_policy.objective import noised_inputs
-    from uniwam_policy.model import action_layout
     import torch
+    from uniwam_policy.data import collate, compute_norm_stats
+    from uniwam_policy.model import action_layout
+    from uniwam_policy.objective import noised_inputs
 
     for arch, joint in (("unified", True), ("concat", True), ("mixed", False)):
         c = cfg.replace(model={"arch": arch})
