@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import torch
 
+from .config import STREAMS
 from .flow import inference_sigmas
 from .model import UniWAM
 
@@ -128,6 +129,13 @@ class ActionSampler:
         if P:
             for s in x:
                 x[s][:, :P] = prefix[s][:, :P].float()
+        # Joint layouts ("unified", "concat"): a row whose other stream is not run in this call is
+        # an unpaired row, which training gave a zero placeholder there, noised (sigma * eps) and
+        # unsupervised. Those dims follow that placeholder's path instead of the model's
+        # unsupervised velocity, which would drift them off anything training showed.
+        lay = model.layout
+        pinned = [(s, o) for s in x for o in STREAMS if lay.joint and o != s and not counts.get(o)]
+        eps_other = {(s, o): x[s][..., lay.offset(s, o): lay.offset(s, o) + lay.dim(o)].clone() for s, o in pinned}
         for i in range(self.steps):
             s_now, s_next = self.sigmas[i], self.sigmas[i + 1]
             a_sig = torch.full((B, Hz), s_now, device=lat.device, dtype=torch.float32)
@@ -138,6 +146,8 @@ class ActionSampler:
             else:
                 v = model(counts, lat, x, a_sig, text_ids, text_mask, state, state_valid)[1]
             x = {s: x[s] + (s_next - s_now) * v[s].float() for s in x}
+            for s, o in pinned:
+                lay.put(s, o, x[s], s_next * eps_other[(s, o)])
             if P:
                 for s in x:
                     x[s][:, :P] = prefix[s][:, :P].float()

@@ -317,3 +317,33 @@ def test_compiled_static_kv_step_of_separate_experts_equals_eager():
     b = euler_sample(lambda x, sg: step(cache, x, sg), noise, 4, prefix=prefix, prefix_len=3)
     for s in a:
         torch.testing.assert_close(b[s], a[s], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["a_unified", "c_concat"])
+@torch.no_grad()
+def test_a_joint_row_without_its_other_stream_keeps_those_dims_on_the_placeholder_path(name, tokenizer):
+    """Joint layouts: a row whose other stream is not run (an unpaired row, e.g. ``map-nav``) was
+    trained with a zero placeholder there, so the sampler keeps those dims at sigma * eps (0 at the
+    end); when both streams run, every row predicts both."""
+    from uniwam_policy.inference import ActionSampler
+
+    m = _model(name)
+    cfg, lay = m.cfg, m.layout
+    g = torch.Generator().manual_seed(5)
+
+    def run(counts):
+        B = sum(counts.values())
+        frame = torch.rand(B, 3, *cfg.tokenizer.canvas_hw, generator=g) * 2 - 1
+        ids, tmask = m.text.tokenize(["go to the table"] * B)
+        state, sv = torch.randn(B, cfg.model.state_dim, generator=g), torch.ones(B, dtype=torch.bool)
+        noise = {s: torch.randn(n, cfg.model.horizon, lay.row_dim(s), generator=g) for s, n in counts.items() if n}
+        return ActionSampler(m, tokenizer, 4)(counts, frame, ids, tmask, state, sv, noise)
+
+    def other(x, row, o):
+        return x[row][..., lay.offset(row, o): lay.offset(row, o) + lay.dim(o)]
+
+    nav_only = run({"manip": 0, "nav": 1})
+    assert torch.count_nonzero(other(nav_only, "nav", "manip")) == 0
+    assert other(nav_only, "nav", "nav").abs().max() > 1e-3
+    both = run({"manip": 1, "nav": 1})
+    assert other(both, "nav", "manip").abs().max() > 1e-3 and other(both, "manip", "nav").abs().max() > 1e-3
