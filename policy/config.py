@@ -198,7 +198,10 @@ class TrainConfig:
     lambda_manip_aux: float = 0.5
     # independent stream sampling q(d, i)
     nav_fraction: float = 0.5  # share of batch rows that are nav rows (w sets stream mass)
-    idle_fraction: float = 0.2  # proportion of idle windows kept (report: 20% / 15%)
+    # share of a stream's windows that are idle (report: arm idle during base motion 20 %, base
+    # idle during manipulation 15 %); configs saved before nav_idle_fraction load it = idle_fraction
+    idle_fraction: float = 0.2  # manip windows with the arms idle
+    nav_idle_fraction: float = 0.15  # nav windows with the base idle
     min_start_sep: int = 8  # delta: starts of windows from one episode are >= delta apart
     joint_sampling: bool = False  # ablation: sample whole trajectories for both streams
     tokenizer_steps: int = 200
@@ -214,7 +217,7 @@ class TrainConfig:
             _nonneg(n, getattr(self, n))
         if self.sigma_k <= 0:
             raise ValueError(f"sigma_k must be > 0, got {self.sigma_k}")
-        for n in ("p_prefix", "nav_fraction", "idle_fraction"):
+        for n in ("p_prefix", "nav_fraction", "idle_fraction", "nav_idle_fraction"):
             v = getattr(self, n)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{n} must be in [0, 1], got {v}")
@@ -266,11 +269,14 @@ class UniWAMConfig:
         model = dict(d.get("model", {}))
         if model:
             model.setdefault("nav_wrists", False)  # saved before the field: nav rows without wrists
+        train = dict(d.get("train", {}))
+        if train:  # saved before the field: one idle share for both streams
+            train.setdefault("nav_idle_fraction", train.get("idle_fraction", TrainConfig.idle_fraction))
         return cls(
             name=d.get("name", "custom"),
             tokenizer=TokenizerConfig(**tok),
             model=ModelConfig(**model),
-            train=TrainConfig(**d.get("train", {})),
+            train=TrainConfig(**train),
         )
 
     def replace(self, **sections: dict) -> UniWAMConfig:

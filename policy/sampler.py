@@ -7,8 +7,13 @@ Every episode start frame t defines a window of its stream; a rule marks it acti
     q(d, i) = alpha_d / sum_d' alpha_d'  *  w_{d,i} / sum_j w_{d,j}
 
 with the window weight ``w_{d,i} = pi_s * rho_a / n_{d,s,a}``: ``pi_s`` the stream share
-(``nav_fraction``), ``rho_a`` the idle share (``idle_fraction``) or its complement, both
-renormalised over the classes present in source d, and n the class size. Within a batch,
+(``nav_fraction``), ``rho_a`` the stream's idle share (``nav_idle_fraction`` 15 % for nav windows
+with the base idle, ``idle_fraction`` 20 % for manip windows with the arms idle, the report's
+values) or its complement, both renormalised over the classes present in source d, and n the
+class size. The idle share is a set proportion of the stream's draws, whatever the number of idle
+windows (the report words its 20 % / 15 % as a fraction of the windows' original probability;
+with the share, a source whose idle windows are rare, like MAP-Data's stopped ends, still gets
+its idle share). Within a batch,
 duplicate windows and windows of one episode whose starts are closer than ``delta``
 (``min_start_sep``) frames are rejected. The rows are then grouped by stream and packed.
 
@@ -97,7 +102,8 @@ class StreamSampler:
                 present = [s for s in (0, 1) if (sm == s).any()]
                 zs = sum(pi[s] for s in present) or 1.0
                 for s in present:
-                    rho = {True: 1.0 - tc.idle_fraction, False: tc.idle_fraction}
+                    idle = tc.nav_idle_fraction if s == 0 else tc.idle_fraction
+                    rho = {True: 1.0 - idle, False: idle}
                     cls = [a for a in (True, False) if ((sm == s) & (ac == a)).any()]
                     zr = sum(rho[a] for a in cls) or 1.0
                     for a in cls:

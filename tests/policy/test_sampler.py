@@ -36,14 +36,27 @@ def _stats(sampler, n_batches=300, B=8, seed=0):
 
 
 def test_independent_sampling_proportions(sources):
-    cfg = get_preset("tiny").replace(train={"idle_fraction": 0.2, "nav_fraction": 0.5})
+    cfg = get_preset("tiny").replace(train={"nav_fraction": 0.5})
+    assert (cfg.train.nav_idle_fraction, cfg.train.idle_fraction) == (0.15, 0.2)  # the report's
     s = StreamSampler(sources, cfg)
     src, stream, active = _stats(s)
     assert abs((src == 1).mean() - 0.75) < 0.04  # alpha = 1 : 3
     assert abs((stream[src == 1] == 0).mean() - 0.5) < 0.05  # nav share inside the mixed source
-    for st in (0, 1):  # idle windows keep their set proportion in each stream
+    for st, idle in ((0, 0.15), (1, 0.2)):  # idle windows keep their set proportion in each stream
         m = stream == st
-        assert abs((~active[m]).mean() - 0.2) < 0.05
+        assert abs((~active[m]).mean() - idle) < 0.05
+    s = StreamSampler(sources, cfg.replace(train={"nav_idle_fraction": 0.4}))
+    src, stream, active = _stats(s)
+    assert abs((~active[stream == 0]).mean() - 0.4) < 0.05 and abs((~active[stream == 1]).mean() - 0.2) < 0.05
+
+
+def test_a_config_saved_before_the_nav_idle_share_keeps_one_share():
+    from uniwam_policy.config import UniWAMConfig
+
+    d = get_preset("tiny").to_dict()
+    del d["train"]["nav_idle_fraction"]
+    d["train"]["idle_fraction"] = 0.3
+    assert UniWAMConfig.from_dict(d).train.nav_idle_fraction == 0.3
 
 
 def test_joint_sampling_is_uniform_over_windows(sources):
