@@ -16,6 +16,10 @@ with the share, a source whose idle windows are rare, like MAP-Data's stopped en
 its idle share). Within a batch,
 duplicate windows and windows of one episode whose starts are closer than ``delta``
 (``min_start_sep``) frames are rejected. The rows are then grouped by stream and packed.
+Rejection biases the draws away from q(d, i) when a class has few separated starts for the
+batch: on ``synthetic_episodes`` (T = 120, batch 64, delta 8) the manip idle share came out at
+0.59 with 4 episodes per stream, 0.28 with 16 and 0.22 with 64, against 0.20 (nav idle: 0.24,
+0.16, 0.14 against 0.15). Give a batch many episodes, or a smaller batch, where shares matter.
 
 ``joint_sampling=True`` is the ablation (report: (a)-(c), and (d) "joint"): a sample is a frame t
 of a whole mobile-manipulation trajectory, and it supervises both streams there. Trajectories
