@@ -15,7 +15,9 @@ Navigation episode (``stream="nav"``)::
     map_uv_valid  bool    (T,)
     instruction   str
     nav_wrists    bool    ()                optional: the frames carry the wrist panels (mobile-
-                                            manipulation demos); must equal ModelConfig.nav_wrists
+                                            manipulation demos); must equal ModelConfig.nav_wrists;
+                                            a ``*.nav.npz`` without it reads as False (an export
+                                            from before the field)
 
 Manipulation episode (``stream="manip"``)::
 
@@ -216,6 +218,9 @@ class _DirSource:
             if k in ep:
                 ep[k] = str(ep[k])
         ep.setdefault("episode_id", episode_id_of(self.files[i], self.root))
+        if self.files[i].endswith(".nav.npz") and ep.get("stream") == "nav":
+            # a demo export's nav stream from before the field composed the nav view alone
+            ep.setdefault("nav_wrists", np.array(False))
         return validate_episode(ep)
 
     def __getitem__(self, i: int) -> Episode:

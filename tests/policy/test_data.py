@@ -1,5 +1,7 @@
 """Data contract: npz round trip without pickle, SE(2) nav targets, manip masks."""
 
+import os
+
 import numpy as np
 import pytest
 from uniwam_policy.data import (
@@ -136,3 +138,18 @@ def test_a_window_refuses_nav_frames_of_the_other_wrist_layout():
     make_window({**ep, "nav_wrists": np.array(False)}, 0, old)
     with pytest.raises(ValueError, match="with wrist panels"):
         make_window({**ep, "nav_wrists": np.array(True)}, 0, old)
+
+
+def test_a_demo_nav_export_from_before_the_wrist_panels_is_refused_by_name(tmp_path):
+    from uniwam_policy.config import get_preset
+    from uniwam_policy.data import make_window
+
+    cfg = get_preset("tiny")
+    ep = synthetic_episodes(1, 0, 40, seed=0, hw=cfg.tokenizer.canvas_hw)[0]
+    save_episode(str(tmp_path / "t_000001.nav.npz"), ep)  # a demo export's name, no nav_wrists key
+    save_episode(str(tmp_path / "map_000002.npz"), ep)  # a MAP-Data export's name
+    src = from_directory(str(tmp_path))
+    by_name = {os.path.basename(f): src[i] for i, f in enumerate(src.files)}
+    with pytest.raises(ValueError, match="t_000001.*without wrist panels"):
+        make_window(by_name["t_000001.nav.npz"], 0, cfg)
+    make_window(by_name["map_000002.npz"], 0, cfg)
