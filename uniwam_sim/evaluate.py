@@ -29,9 +29,7 @@ from . import machine, metrics
 from .controllers.base import STOP
 from .errors import UniwamError
 from .fileio import to_plain, write_text_atomic
-
-# uniwam_policy.inference.CPU_MODES, repeated so that evaluating without torch needs no import
-CPU_POLICY_MODES = ("eager", "compilefull")
+from .policies import check_policy_mode, resolve
 
 __all__ = ["EvalConfig", "episode_seed", "evaluate", "run_episode", "write_results"]
 
@@ -61,13 +59,7 @@ class EvalConfig:
             raise ValueError(f"episodes must be >= 1; got {self.episodes}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1; got {self.workers}")
-        if self.policy_mode != "eager":
-            if not (Path(self.policy) / "config.json").is_file():
-                raise ValueError(f"policy_mode {self.policy_mode!r} applies to checkpoint policies only; "
-                                 f"policy {self.policy!r} is none (use policy_mode='eager')")
-            if self.policy_mode not in CPU_POLICY_MODES and not str(self.device).startswith("cuda"):
-                raise ValueError(f"policy_mode {self.policy_mode!r} needs a CUDA device (device={self.device!r}); "
-                                 f"on CPU use one of {CPU_POLICY_MODES}")
+        check_policy_mode(self.policy, self.policy_mode, self.device)
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -230,7 +222,6 @@ def cpu_torch_threads(cfg: EvalConfig) -> int | None:
 
 
 def _worker_init(cfg: EvalConfig) -> None:
-    from .policies import resolve
     from .registry import task_streams
 
     if cfg.policy == "expert" and cfg.task != "map-nav":

@@ -16,9 +16,35 @@ import numpy as np
 
 from .errors import UniwamError
 
-__all__ = ["POLICY_FORMS", "Policy", "ZeroPolicy", "resolve"]
+__all__ = ["CPU_POLICY_MODES", "POLICY_FORMS", "Policy", "PolicyModeError", "ZeroPolicy", "check_policy_mode",
+           "resolve"]
 
 POLICY_FORMS = "'expert', 'zero', a checkpoint directory (with config.json), ws://host:port or zmq://host:port"
+# uniwam_policy.inference.CPU_MODES, repeated so that checking a mode needs no torch import
+CPU_POLICY_MODES = ("eager", "compilefull")
+
+
+class PolicyModeError(UniwamError, ValueError):
+    """A sampler mode that the policy or the device cannot run."""
+
+
+def _is_checkpoint(spec: str) -> bool:
+    return Path(spec).is_dir() and (Path(spec) / "config.json").is_file()
+
+
+def check_policy_mode(spec: str, mode: str, device: str | None = None) -> None:
+    """Raise :class:`PolicyModeError` unless policy ``spec`` can run sampler ``mode`` (on
+    ``device``, when given): a mode other than ``"eager"`` needs a checkpoint policy, and one
+    outside :data:`CPU_POLICY_MODES` a CUDA device. The mode's name itself is checked where
+    the checkpoint is loaded (``uniwam_policy.load_policy``)."""
+    if mode == "eager":
+        return
+    if not _is_checkpoint(spec):
+        raise PolicyModeError(f"policy mode {mode!r} applies to checkpoint policies only; policy {spec!r} is none "
+                              f"(use mode 'eager')")
+    if device is not None and mode not in CPU_POLICY_MODES and not str(device).startswith("cuda"):
+        raise PolicyModeError(f"policy mode {mode!r} needs a CUDA device (device={device!r}); on CPU use one of "
+                              f"{CPU_POLICY_MODES}")
 
 
 @runtime_checkable
@@ -54,10 +80,7 @@ def resolve(spec: str, *, task: str = "map-nav", device: str = "cpu", streams: t
     """
     if not isinstance(spec, str) or not spec:
         raise UniwamError(f"policy must be one of {POLICY_FORMS}; got {spec!r}")
-    is_checkpoint = Path(spec).is_dir() and (Path(spec) / "config.json").exists()
-    if mode != "eager" and not is_checkpoint:
-        raise UniwamError(f"policy mode {mode!r} applies to checkpoint policies only; policy {spec!r} "
-                          "runs as it is (use mode 'eager')")
+    check_policy_mode(spec, mode)
     if spec == "zero":
         return ZeroPolicy()
     if spec == "expert":
@@ -82,7 +105,7 @@ def resolve(spec: str, *, task: str = "map-nav", device: str = "cpu", streams: t
 
         return ZmqPolicy(spec)
     path = Path(spec)
-    if is_checkpoint:
+    if _is_checkpoint(spec):
         try:
             from uniwam_policy import load_policy
         except ImportError as e:  # torch is only needed for learned policies
