@@ -39,6 +39,11 @@ __all__ = [
 ]
 
 STREAMS = ("nav", "manip")
+
+
+def other_stream(s: str) -> str:
+    """The stream that is not ``s``."""
+    return STREAMS[1 - STREAMS.index(s)]
 NAV_ACT_DIM = 3  # dx, dy, dtheta
 NAV_AUX_DIM = 6  # bbox (u0, v0, u1, v1) | map_uv (u, v)
 MANIP_ACT_DIM = 20  # per arm [xyz 3, rot6d 6, gripper 1] x 2

@@ -75,7 +75,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .config import MANIP_ACT_DIM, UniWAMConfig
+from .config import MANIP_ACT_DIM, UniWAMConfig, other_stream
 
 __all__ = [
     "Episode",
@@ -535,7 +535,7 @@ def collate(windows: Sequence[Window], cfg: UniWAMConfig, stats: NormStats) -> d
         # rows of the joint-vector layouts carry the other stream's targets of their
         # trajectory where joint sampling paired them (zeros / invalid elsewhere)
         for s in pack_order():
-            o = next(g for g in pack_order() if g != s)
+            o = other_stream(s)
             tgt = np.zeros((len(by[s]), H, lay.dim(o)), np.float32)
             val = np.zeros((len(by[s]), H, lay.dim(o)), bool)
             for i, w in enumerate(by[s]):

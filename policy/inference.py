@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import torch
 
-from .config import STREAMS
+from .config import other_stream
 from .flow import inference_sigmas
 from .model import UniWAM
 
@@ -134,8 +134,8 @@ class ActionSampler:
         # unsupervised. Those dims follow that placeholder's path instead of the model's
         # unsupervised velocity, which would drift them off anything training showed.
         lay = model.layout
-        pinned = [(s, o) for s in x for o in STREAMS if lay.joint and o != s and not counts.get(o)]
-        eps_other = {(s, o): x[s][..., lay.offset(s, o): lay.offset(s, o) + lay.dim(o)].clone() for s, o in pinned}
+        pinned = [(s, other_stream(s)) for s in x if lay.joint and not counts.get(other_stream(s))]
+        eps_other = {(s, o): lay.get(s, o, x[s]).clone() for s, o in pinned}
         for i in range(self.steps):
             s_now, s_next = self.sigmas[i], self.sigmas[i + 1]
             a_sig = torch.full((B, Hz), s_now, device=lat.device, dtype=torch.float32)

@@ -117,12 +117,17 @@ class ActionLayout:
         out[..., o: o + self.dim(s)] = x
         return out
 
+    def get(self, row: str, s: str, y):
+        """Stream ``s``'s (..., dim_s) slice of ``y`` (..., row_dim) of a ``row``-stream row (a
+        view; joint layouts: a row's partner stream too)."""
+        o = self.offset(row, s)
+        if o is None:
+            raise ValueError(f"a {row} row has no {s} slice in this layout")
+        return y[..., o: o + self.dim(s)]
+
     def from_row(self, s: str, y):
         """(..., row_dim_s) -> the (..., dim_s) vector of stream ``s``."""
-        if not self.joint:
-            return y
-        o = self.offset(s, s)
-        return y[..., o: o + self.dim(s)]
+        return y if not self.joint else self.get(s, s, y)
 
 
 def action_layout(cfg) -> ActionLayout:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import torch
 
-from .config import MANIP_ACT_DIM, NAV_ACT_DIM, STREAMS, UniWAMConfig
+from .config import MANIP_ACT_DIM, NAV_ACT_DIM, STREAMS, UniWAMConfig, other_stream
 from .flow import group_loss, sample_prefix_len, sample_sigma
 from .model import UniWAM, pack_order
 from .tokenizer import frames_to_float
@@ -82,7 +82,7 @@ def noised_inputs(lay, batch: dict, x_fut: torch.Tensor, noise: dict, device):
         x = lay.to_row(s, batch[f"target_{s}"].to(device))  # (B_s, H, row_dim)
         v = lay.to_row(s, batch[f"valid_{s}"].to(device))
         if f"partner_target_{s}" in batch:  # joint sampling: the row's other stream is supervised
-            o = next(g for g in pack_order() if g != s)
+            o = other_stream(s)
             lay.put(s, o, x, batch[f"partner_target_{s}"].to(device))
             lay.put(s, o, v, batch[f"partner_valid_{s}"].to(device))
         if n:

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from .checkpoint import load_checkpoint
-from .config import STREAMS
+from .config import STREAMS, other_stream
 from .data import NormStats, _pad_state, eef_change_frame, obs_canvas
 from .inference import MODES, ActionSampler
 from .model import UniWAM, pack_order
@@ -150,9 +150,9 @@ class UniWAMPolicy:
         for s, full in fulls.items():
             pad = np.zeros((self.cfg.model.horizon, lay.row_dim(s)), np.float32)
             pad[:P] = lay.to_row(s, full)
-            for o in fulls:  # joint layouts: a row's other slice holds that stream's prefix, as
-                if o != s and lay.joint:  # joint sampling trained it
-                    lay.put(s, o, pad[:P], fulls[o])
+            o = other_stream(s)
+            if lay.joint and o in fulls:  # a row's other slice holds that stream's prefix, as joint sampling trained it
+                lay.put(s, o, pad[:P], fulls[o])
             out[s] = torch.from_numpy(pad)[None].to(self.device)
         return out, P
 

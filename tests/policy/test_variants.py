@@ -340,7 +340,7 @@ def test_a_joint_row_without_its_other_stream_keeps_those_dims_on_the_placeholde
         return ActionSampler(m, tokenizer, 4)(counts, frame, ids, tmask, state, sv, noise)
 
     def other(x, row, o):
-        return x[row][..., lay.offset(row, o): lay.offset(row, o) + lay.dim(o)]
+        return lay.get(row, o, x[row])
 
     nav_only = run({"manip": 0, "nav": 1})
     assert torch.count_nonzero(other(nav_only, "nav", "manip")) == 0
