@@ -169,6 +169,7 @@ def _pairs(src: EpisodeSource) -> dict[int, int]:
     """Episode index -> the index of the other stream's episode with the same ``episode_id``
     (both directions); episodes without one are left out."""
     by_id: dict[str, dict[str, int]] = {}
+    frames: dict[int, int] = {}  # episode -> its frame count, so no episode is read twice
     for i in range(len(src)):
         ep = src[i]
         key = ep.get("episode_id")
@@ -179,11 +180,12 @@ def _pairs(src: EpisodeSource) -> dict[int, int]:
             raise ValueError(f"source {getattr(src, 'name', '?')!r}: two {ep['stream']} episodes "
                              f"share episode_id {key!r}")
         streams[ep["stream"]] = i
+        frames[i] = ep["frames"].shape[0]
     out: dict[int, int] = {}
     for key, streams in by_id.items():
         if len(streams) == 2:
             a, b = streams["nav"], streams["manip"]
-            Ta, Tb = src[a]["frames"].shape[0], src[b]["frames"].shape[0]
+            Ta, Tb = frames[a], frames[b]
             if Ta != Tb:
                 raise ValueError(f"episode_id {key!r}: its nav and manip episodes have {Ta} and {Tb} "
                                  f"frames; the two streams of one trajectory must be frame-aligned")
