@@ -9,19 +9,24 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["process_map", "sha256_file", "to_plain", "write_text_atomic"]
+__all__ = ["process_map", "sha256_file", "to_plain", "write_bytes_atomic", "write_text_atomic"]
 
 
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file (fsynced, then renamed), so readers
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file (fsynced, then renamed), so readers
     see either the old file or the whole new one, never a partial write."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
+    with open(tmp, "wb") as f:
+        f.write(data)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """:func:`write_bytes_atomic` of ``text`` (UTF-8)."""
+    write_bytes_atomic(path, text.encode())
 
 
 def to_plain(obj):

@@ -23,8 +23,8 @@ leaves labels whose sha256 is not the report's, which the check rejects.
 
 from __future__ import annotations
 
+import io
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -34,7 +34,7 @@ import numpy as np
 from .. import geometry as geo
 from ..calibration import Calibration, calibration
 from ..errors import UniwamError
-from ..fileio import sha256_file, write_text_atomic
+from ..fileio import sha256_file, write_bytes_atomic, write_text_atomic
 
 __all__ = [
     "DinoPrototypeScorer", "LabelError", "LabelParams", "SegmentationScorer", "calibrated_geometry", "fill_gaps",
@@ -301,14 +301,11 @@ def label_episode(path, params: LabelParams = LabelParams(), scorer=None, op_mas
         track_vis[:, i] = v["quality"][:, i]
     stem = path.with_suffix("")
     lab = Path(f"{stem}.labels.npz")
-    tmp = lab.with_name(lab.name + ".tmp")
-    with open(tmp, "wb") as f:  # a file object: savez would append ".npz" to the name
-        np.savez_compressed(f, uv_j6=g["uv_j6"].astype(np.float32), uv_vis=g["uv_vis"].astype(np.float32),
-                            valid=g["valid"], visible=v["z"], score=v["score"].astype(np.float32), quality=v["quality"],
-                            tracks=tracks, track_vis=track_vis)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, lab)
+    buf = io.BytesIO()  # a few per-frame arrays: small enough to write in one piece
+    np.savez_compressed(buf, uv_j6=g["uv_j6"].astype(np.float32), uv_vis=g["uv_vis"].astype(np.float32),
+                        valid=g["valid"], visible=v["z"], score=v["score"].astype(np.float32), quality=v["quality"],
+                        tracks=tracks, track_vis=track_vis)
+    write_bytes_atomic(lab, buf.getvalue())
     report = {
         "episode": path.name, "episode_sha256": sha256_file(path), "labels_sha256": sha256_file(lab),
         "frames": T, "arms": meta["arms"], "scorer": scorer.name, "params": asdict(params),

@@ -348,7 +348,6 @@ def run_scene(cfg: GenConfig, s: int, done: set, out: Path, emit, timers=None) -
     return timers
 
 
-
 # ----------------------------------------------------------------------------- manifest / resume
 def load_manifest(out, *, verify: bool = True) -> dict[str, dict]:
     """Valid rows of ``out/manifest.jsonl`` by id: parseable, file present, sha256 matching
