@@ -29,7 +29,7 @@ from . import machine, metrics
 from .controllers.base import STOP
 from .errors import UniwamError
 from .fileio import to_plain, write_text_atomic
-from .policies import check_policy_mode, resolve
+from .policies import check_policy_mode
 
 __all__ = ["EvalConfig", "episode_seed", "evaluate", "run_episode", "write_results"]
 
@@ -222,6 +222,7 @@ def cpu_torch_threads(cfg: EvalConfig) -> int | None:
 
 
 def _worker_init(cfg: EvalConfig) -> None:
+    from .policies import resolve  # at call time: tests replace policies.resolve
     from .registry import task_streams
 
     if cfg.policy == "expert" and cfg.task != "map-nav":
