@@ -13,7 +13,8 @@ copied from the GPU machine's cache -- is kept, and an interrupted cell resumes 
 
 ``table`` pools each row's episodes over the tasks it has, gives E_pos / E_head with 95 %
 bootstrap intervals and the paired difference to UniWAM-Base (same starts: episode index and
-seed), the success rate with its Wilson interval, and one line per (row, task) naming the
+seed; a row scored on fewer tasks is paired with Base on those tasks and says so), the success
+rate with its Wilson interval, and one line per (row, task) naming the
 device that scored it.
 """
 
@@ -96,6 +97,8 @@ def table(root: Path, out: Path) -> dict:
     cells, rows = [], []
     for name in names:
         eps, tasks = [], [t for t in MM_TASKS if (root / name / t / "results.json").is_file()]
+        if not tasks:  # its first cell is still being scored
+            continue
         for task in tasks:
             res = json.loads((root / name / task / "results.json").read_text())
             # keep the pairing key (index, seed) unique across tasks: same order for every row
@@ -108,15 +111,24 @@ def table(root: Path, out: Path) -> dict:
     base = next((r for r in rows if r["row"] == BASE), None)
     for r in rows:
         r["summary"] = metrics.summarize(r["episodes"])
-        paired = base is not None and r is not base and r["tasks"] == base["tasks"]
+        # paired with Base on the row's tasks: a row scored on fewer tasks than Base (the device
+        # time ran out) is compared with Base's episodes of those tasks only, same starts
+        ref = None
+        if base is not None and r is not base and r["tasks"] and set(r["tasks"]) <= set(base["tasks"]):
+            ref = [e for e in base["episodes"] if e["task"] in r["tasks"]]
+            r["paired_tasks"] = r["tasks"]
         for m in ("E_pos", "E_head"):
-            r[m] = metrics.overall_bootstrap(r["episodes"], base["episodes"] if paired else None, metric=m)
+            r[m] = metrics.overall_bootstrap(r["episodes"], ref, metric=m)
     md = ["| Row | variants | tasks (episodes) | Overall E_pos (cm) [95% CI] | vs Base | Overall E_head (deg) "
           "[95% CI] | vs Base | SR (95% Wilson) |", "|" + "---|" * 8]
     for r in rows:
         sr = r["summary"]["success"]
         sr_cell = "–" if not sr else f"{100 * sr['rate']:.1f}% [{100 * sr['ci95'][0]:.1f}, {100 * sr['ci95'][1]:.1f}]"
-        diff = {m: (f"{r[m]['diff']:+.1f} {_ci(r[m], 'diff_ci')}" if "diff" in r[m] else "–") for m in ("E_pos", "E_head")}
+        n = len(r["tasks"])
+        on = (f" (on {n} task{'s' * (n != 1)})" if base is not None and "paired_tasks" in r
+              and n < len(base["tasks"]) else "")
+        diff = {m: (f"{r[m]['diff']:+.1f} {_ci(r[m], 'diff_ci')}{on}" if "diff" in r[m] else "–")
+                for m in ("E_pos", "E_head")}
         md.append(f"| {r['label']} | {', '.join(r['variants']) or 'reference'} | {len(r['tasks'])} "
                   f"({len(r['episodes'])}) | {r['E_pos']['overall']:.1f} {_ci(r['E_pos'])} | {diff['E_pos']} | "
                   f"{r['E_head']['overall']:.1f} {_ci(r['E_head'])} | {diff['E_head']} | {sr_cell} |")

@@ -103,3 +103,36 @@ def test_score_packs_unpacks_a_split_pack(tmp_path):
     assert (ckpt / "model.safetensors").read_bytes() == (run / "model.safetensors").read_bytes()
     assert (ckpt / "train_state.json").read_text() == '{"step": 3}'
     assert sorted(q.name for q in ckpt.parent.iterdir()) == ["b_separate"]  # no joined tarball left
+
+
+def _cell(root, row, task, pos_m, device="cpu"):
+    """A results.json as evaluate writes it, with the keys the table reads."""
+    import json
+
+    from uniwam_sim import metrics
+
+    eps = [{"index": i, "seed": 100 + i, "range": ("short", "mid", "long")[i % 3], "pos_error_m": p,
+            "head_error_rad": 0.1, "success": False} for i, p in enumerate(pos_m)]
+    (root / row / task).mkdir(parents=True)
+    (root / row / task / "results.json").write_text(json.dumps(
+        {"config": {"device": device, "policy": row}, "summary": metrics.summarize(eps), "episodes": eps}))
+
+
+def test_table_pairs_a_short_row_with_base_on_its_tasks(tmp_path):
+    packs_mod = load_repo_script("scripts/_stream_score_packs.py")
+    t1, t2 = ex.MM_TASKS[:2]
+    root = tmp_path / "root"
+    _cell(root, "d_mixed_independent", t1, [1.0] * 6)
+    _cell(root, "d_mixed_independent", t2, [3.0] * 6)
+    _cell(root, "a_unified", t1, [0.5] * 6, device="cuda")  # scored on t1 only: paired with Base's t1
+    _cell(root, "zero", t1, [2.0] * 6)
+    _cell(root, "zero", t2, [2.0] * 6)
+    (root / "b_separate" / t1).mkdir(parents=True)  # a cell still being scored: no row yet
+    res = packs_mod.table(root, tmp_path / "out")
+    rows = {r["row"]: r for r in res["rows"]}
+    assert set(rows) == {"a_unified", "d_mixed_independent", "zero"}
+    assert rows["a_unified"]["E_pos"]["diff"] == pytest.approx(-50.0)  # 50 cm - 100 cm, not - 200 cm
+    assert rows["a_unified"]["paired_tasks"] == [t1]
+    assert rows["zero"]["E_pos"]["diff"] == pytest.approx(0.0)  # both tasks: 200 cm - mean(100, 300)
+    md = (tmp_path / "out" / "results.md").read_text()
+    assert "(on 1 task)" in md and f"| a_unified | {t1} | cuda | 6 |" in md
