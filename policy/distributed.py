@@ -435,6 +435,7 @@ def train_distributed(args) -> int:
         load_sources,
         lr_at,
         plot_losses,
+        resume_log,
         train_tokenizer,
     )
 
@@ -548,6 +549,7 @@ def train_distributed(args) -> int:
         t0 = time.time()
         deadline = None if args.max_minutes is None else t0 + 60.0 * args.max_minutes
         acc: dict[str, list[float]] = {k: [] for k in LOG_KEYS}
+        t_log = t0 - resume_log(log_path, start) if env.is_main else t0  # time_s counts on
         log = open(log_path, "a") if env.is_main else None
         for step in it:
             rng = np.random.default_rng([args.seed, step])
@@ -590,7 +592,7 @@ def train_distributed(args) -> int:
                            "lr": lr, "grad_norm": float(gnorm), "n_nav": counts_g["nav"],
                            "n_manip": counts_g["manip"], "world_size": env.world,
                            "rank0_rows": batch["counts"],
-                           "time_s": round(time.time() - t0, 2)}
+                           "time_s": round(time.time() - t_log, 2)}
                     log.write(json.dumps(row) + "\n")
                     log.flush()
                     if progress:

@@ -114,6 +114,32 @@ def lr_at(step: int, total: int, base: float, warmup: int) -> float:
     return base * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
 
 
+def resume_log(log_path: str, step: int) -> float:
+    """Make ``train_log.jsonl`` hold the history of a run resumed at checkpoint ``step``: rows
+    logged after that checkpoint by the interrupted process (their steps are trained again) are
+    dropped, so every step appears once. Returns the elapsed ``time_s`` of the last row kept (s;
+    0.0 without one), from which the resumed run counts on. Rewritten atomically."""
+    if not os.path.isfile(log_path):
+        return 0.0
+    with open(log_path) as f:
+        lines = [x for x in f if x.strip()]
+    rows = []
+    for x in lines:
+        try:
+            rows.append(json.loads(x))
+        except json.JSONDecodeError:  # a row cut off by the interruption
+            rows.append(None)
+    keep = [x for x, r in zip(lines, rows, strict=True) if r is not None and r["step"] <= step]
+    if len(keep) != len(lines):
+        tmp = log_path + ".tmp"  # the policy package imports no simulator code (uniwam_sim.fileio)
+        with open(tmp, "w") as f:
+            f.write("".join(x if x.endswith("\n") else x + "\n" for x in keep))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, log_path)
+    return float(json.loads(keep[-1]).get("time_s", 0.0)) if keep else 0.0
+
+
 def plot_losses(log_path: str, png_path: str) -> None:
     import matplotlib
 
@@ -277,6 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     model.train()
     t0 = time.time()
     deadline = None if args.max_minutes is None else t0 + 60.0 * args.max_minutes
+    t_log = t0 - resume_log(log_path, start)  # time_s counts on over a resume
     acc: dict[str, list[float]] = {k: [] for k in LOG_KEYS}
 
     def make_batch(step: int) -> dict:
@@ -310,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
             if done % tc.log_every == 0 or done == total or (out_of_time and acc["loss"]):
                 row = {"step": done, **{k: float(np.mean(v)) for k, v in acc.items()},
                        "lr": lr, "grad_norm": float(gnorm), "n_nav": batch["counts"]["nav"],
-                       "n_manip": batch["counts"]["manip"], "time_s": round(time.time() - t0, 2)}
+                       "n_manip": batch["counts"]["manip"], "time_s": round(time.time() - t_log, 2)}
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 acc = {k: [] for k in LOG_KEYS}

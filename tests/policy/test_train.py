@@ -139,3 +139,21 @@ def test_latent_stats_fit_on_data_with_fewer_than_16_separated_windows(tmp_path,
     assert "latent statistics from" in capsys.readouterr().err
     _, tok, *_ = load_checkpoint(out)
     assert torch.isfinite(tok.lat_mean).all() and (tok.lat_std > 0).all()
+
+
+def test_resume_drops_log_rows_past_the_checkpoint(tmp_path):
+    """A process killed between checkpoints has logged steps it will train again on resume:
+    the resumed log holds each step once, and time_s counts on from the kept rows."""
+    out = str(tmp_path / "killed")
+    assert main(ARGS + ["--steps", "2", "--out", out]) == 0
+    log = os.path.join(out, "train_log.jsonl")
+    kept = [json.loads(x) for x in open(log)]
+    with open(log, "a") as f:  # what the killed process wrote after its step-2 checkpoint
+        f.write(json.dumps(kept[-1] | {"step": 3, "loss": 99.0, "time_s": 1e6}) + "\n")
+        f.write('{"step": 4, "lo')  # and a row cut off mid-write
+    assert main(ARGS + ["--steps", "4", "--out", out]) == 0
+    rows = [json.loads(x) for x in open(log)]
+    assert [r["step"] for r in rows] == [1, 2, 3, 4]
+    assert rows[:2] == kept and rows[2]["loss"] != 99.0
+    times = [r["time_s"] for r in rows]
+    assert times == sorted(times) and times[2] < 1e6
