@@ -323,3 +323,15 @@ def test_an_episode_that_raises_leaves_no_video_and_a_finished_one_a_playable_mp
     reader = imageio_ffmpeg.read_frames(str(mp4))
     assert next(reader)["size"] == (384, 320)
     assert sum(1 for _ in reader) == rec["steps"] + 1  # the reset frame plus one per tick
+
+
+def test_videos_without_imageio_ffmpeg_fail_before_any_episode(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # what `import` sees where it is not installed
+    out = tmp_path / "run"
+    with pytest.raises(UniwamError, match=r"imageio-ffmpeg.*--videos 0"):
+        evaluate(EvalConfig(policy="zero", episodes=2, video_episodes=(0,)), out, progress=False)
+    assert not out.exists()  # nothing started, nothing half-written
+    res = evaluate(EvalConfig(policy="zero", episodes=1, video_episodes=()), out, progress=False)
+    assert len(res["episodes"]) == 1  # without videos the same run goes ahead

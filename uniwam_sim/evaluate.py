@@ -364,6 +364,13 @@ def evaluate(cfg: EvalConfig, out_dir: str | os.PathLike | None = None, *, progr
     if initial_configs is not None and len(initial_configs) != cfg.episodes:
         raise ValueError(f"got {len(initial_configs)} initial configs for {cfg.episodes} episodes")
     out = str(out_dir) if out_dir is not None else None
+    if out and any(0 <= i < cfg.episodes for i in cfg.video_episodes):
+        try:  # checked here, not at the first video frame minutes into an episode
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError as e:
+            raise UniwamError(f"MP4s of episodes {list(cfg.video_episodes)} need imageio-ffmpeg, which is not "
+                              "installed (pip install imageio-ffmpeg); or ask for none (eval --videos 0, "
+                              "EvalConfig(video_episodes=()))") from e
     if out:
         Path(out).mkdir(parents=True, exist_ok=True)
     jobs = [(i, out, initial_configs[i] if initial_configs else None) for i in range(cfg.episodes)]
