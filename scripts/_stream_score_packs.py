@@ -12,10 +12,10 @@ the four ``mm-*`` tasks), EPT episodes per task (default 25), seed 0, EVAL_WORKE
 copied from the GPU machine's cache -- is kept, and an interrupted cell resumes per episode.
 
 ``table`` pools each row's episodes over the tasks it has, gives E_pos / E_head with 95 %
-bootstrap intervals and the paired difference to UniWAM-Base (same starts: episode index and
-seed; a row scored on fewer tasks is paired with Base on those tasks and says so), the success
-rate with its Wilson interval, and one line per (row, task) naming the
-device that scored it.
+bootstrap intervals over base starts (the tasks share them: ``per_start``) and the paired
+difference to UniWAM-Base (same starts: episode index and seed; a row scored on fewer tasks is
+paired with Base on those tasks and says so), the success rate with its Wilson interval (over
+episodes), and one line per (row, task) naming the device that scored it.
 """
 
 from __future__ import annotations
@@ -89,6 +89,29 @@ def _ci(b: dict, key: str = "ci") -> str:
     return f"[{lo:.1f}, {hi:.1f}]"
 
 
+def per_start(episodes: list[dict]) -> list[dict]:
+    """One record per base start, in first-seen order. The ``mm-*`` tasks draw their episodes
+    from the same seeds, so episode i starts from the same base pose and docking target in every
+    task and a start's episodes on two tasks are not independent draws of the docking error
+    (UniWAM-Base: 176 and 174 cm on two tasks). The intervals therefore resample starts, each
+    with its errors averaged over its tasks (|heading|, as E_head takes it). Raises ValueError
+    if one (index, seed) has two start poses or ranges."""
+    groups: dict[tuple, list[dict]] = {}
+    for e in episodes:
+        groups.setdefault((e["index"], e["seed"]), []).append(e)
+    out = []
+    for (index, seed), g in groups.items():
+        starts = {json.dumps((e.get("initial_config") or {}).get("start_pose")) for e in g}
+        if len(starts) != 1 or len({e["range"] for e in g}) != 1:
+            raise ValueError(f"episode {index} (seed {seed}) starts differently across tasks: "
+                             f"{sorted(starts)}, ranges {sorted({str(e['range']) for e in g})}")
+        scored = [e for e in g if e.get("pos_error_m") is not None]
+        out.append({"index": index, "seed": seed, "range": g[0]["range"], "tasks": len(g),
+                    "pos_error_m": (sum(e["pos_error_m"] for e in scored) / len(scored)) if scored else None,
+                    "head_error_rad": (sum(abs(e["head_error_rad"]) for e in scored) / len(scored)) if scored else None})
+    return out
+
+
 def table(root: Path, out: Path) -> dict:
     from uniwam_sim import metrics
     from uniwam_sim.fileio import write_text_atomic
@@ -101,8 +124,7 @@ def table(root: Path, out: Path) -> dict:
             continue
         for task in tasks:
             res = json.loads((root / name / task / "results.json").read_text())
-            # keep the pairing key (index, seed) unique across tasks: same order for every row
-            eps += [e | {"task": task} for e in res["episodes"]]
+            eps += [e | {"task": task} for e in res["episodes"]]  # tasks in MM_TASKS order in every row
             cells.append({"row": name, "task": task, "device": res["config"]["device"],
                           "policy": res["config"]["policy"], "episodes": len(res["episodes"]),
                           "summary": res["summary"], "wall_s": res.get("wall_s")})
@@ -117,9 +139,10 @@ def table(root: Path, out: Path) -> dict:
         if base is not None and r is not base and r["tasks"] and set(r["tasks"]) <= set(base["tasks"]):
             ref = [e for e in base["episodes"] if e["task"] in r["tasks"]]
             r["paired_tasks"] = r["tasks"]
-        for m in ("E_pos", "E_head"):
-            r[m] = metrics.overall_bootstrap(r["episodes"], ref, metric=m)
-    md = ["| Row | variants | tasks (episodes) | Overall E_pos (cm) [95% CI] | vs Base | Overall E_head (deg) "
+        r["starts"] = len(per_start(r["episodes"]))
+        for m in ("E_pos", "E_head"):  # starts resampled, not episodes (per_start)
+            r[m] = metrics.overall_bootstrap(per_start(r["episodes"]), ref and per_start(ref), metric=m)
+    md = ["| Row | variants | tasks (episodes; starts) | Overall E_pos (cm) [95% CI] | vs Base | Overall E_head (deg) "
           "[95% CI] | vs Base | SR (95% Wilson) |", "|" + "---|" * 8]
     for r in rows:
         sr = r["summary"]["success"]
@@ -130,7 +153,7 @@ def table(root: Path, out: Path) -> dict:
         diff = {m: (f"{r[m]['diff']:+.1f} {_ci(r[m], 'diff_ci')}{on}" if "diff" in r[m] else "–")
                 for m in ("E_pos", "E_head")}
         md.append(f"| {r['label']} | {', '.join(r['variants']) or 'reference'} | {len(r['tasks'])} "
-                  f"({len(r['episodes'])}) | {r['E_pos']['overall']:.1f} {_ci(r['E_pos'])} | {diff['E_pos']} | "
+                  f"({len(r['episodes'])}; {r['starts']}) | {r['E_pos']['overall']:.1f} {_ci(r['E_pos'])} | {diff['E_pos']} | "
                   f"{r['E_head']['overall']:.1f} {_ci(r['E_head'])} | {diff['E_head']} | {sr_cell} |")
     md += ["", "| Row | task | device | episodes | E_pos Overall (cm) | E_head Overall (deg) | SR |", "|" + "---|" * 7]
     for c in cells:

@@ -136,3 +136,23 @@ def test_table_pairs_a_short_row_with_base_on_its_tasks(tmp_path):
     assert rows["zero"]["E_pos"]["diff"] == pytest.approx(0.0)  # both tasks: 200 cm - mean(100, 300)
     md = (tmp_path / "out" / "results.md").read_text()
     assert "(on 1 task)" in md and f"| a_unified | {t1} | cuda | 6 |" in md
+
+
+def test_table_resamples_starts_not_episodes(tmp_path):
+    """The tasks share their starts: the same errors on a second task add no independent
+    evidence, so the interval is that of one task's episodes."""
+    packs_mod = load_repo_script("scripts/_stream_score_packs.py")
+    t1, t2 = ex.MM_TASKS[:2]
+    errs = list(np.random.default_rng(0).uniform(0.5, 3.0, 12))
+    one, two = tmp_path / "one", tmp_path / "two"
+    _cell(one, "d_mixed_independent", t1, errs)
+    _cell(two, "d_mixed_independent", t1, errs)
+    _cell(two, "d_mixed_independent", t2, errs)
+    a = packs_mod.table(one, tmp_path / "o1")["rows"][0]
+    b = packs_mod.table(two, tmp_path / "o2")["rows"][0]
+    assert (a["starts"], b["starts"]) == (12, 12) and len(b["tasks"]) == 2
+    assert b["E_pos"] == a["E_pos"]
+    bad = [{"index": 0, "seed": 1, "range": "short", "pos_error_m": 1.0, "head_error_rad": 0.1,
+            "initial_config": {"start_pose": p}} for p in ([0, 0, 0], [1, 0, 0])]
+    with pytest.raises(ValueError, match="starts differently"):
+        packs_mod.per_start(bad)
