@@ -1,7 +1,7 @@
 """Rescore the stream study's reference rows (stand still and the scripted expert) under the
 current code and compare them, episode by episode, with the committed cells.
 
-The committed cells are read from ``benchmarks/results/stream_ablations/eval_results.tar.xz``
+The committed cells are read from ``benchmarks/results/stream_ablations_2026-12-14/eval_results.tar.xz``
 (``eval/{zero,expert}/<task>/results.json``); each is rerun with its recorded config (task,
 embodiment, episodes, seed, env options). The output says, per cell, how far E_pos / E_head
 moved (max over episodes, cm / deg), how many episodes changed success, and, for those, where
@@ -25,7 +25,7 @@ import numpy as np
 from _machine import describe
 
 ROOT = Path(__file__).resolve().parent.parent
-ARCHIVE = ROOT / "benchmarks/results/stream_ablations/eval_results.tar.xz"
+ARCHIVE = ROOT / "benchmarks/results/stream_ablations_2026-12-14/eval_results.tar.xz"
 ROWS = ("zero", "expert")
 
 
