@@ -13,8 +13,8 @@ copied from the GPU machine's cache -- is kept, and an interrupted cell resumes 
 
 ``table`` pools each row's episodes over the tasks it has, gives E_pos / E_head with 95 %
 bootstrap intervals over base starts (the tasks share them: ``per_start``) and the paired
-difference to UniWAM-Base (same starts: episode index and seed; a row scored on fewer tasks is
-paired with Base on those tasks and says so), the success rate with its Wilson interval (over
+difference to UniWAM-Base (same starts: episode index and seed; on the tasks both rows have,
+saying so where that is not all of them), the success rate with its Wilson interval (over
 episodes), and one line per (row, task) naming the device that scored it.
 """
 
@@ -133,23 +133,27 @@ def table(root: Path, out: Path) -> dict:
     base = next((r for r in rows if r["row"] == BASE), None)
     for r in rows:
         r["summary"] = metrics.summarize(r["episodes"])
-        # paired with Base on the row's tasks: a row scored on fewer tasks than Base (the device
-        # time ran out) is compared with Base's episodes of those tasks only, same starts
-        ref = None
-        if base is not None and r is not base and r["tasks"] and set(r["tasks"]) <= set(base["tasks"]):
-            ref = [e for e in base["episodes"] if e["task"] in r["tasks"]]
-            r["paired_tasks"] = r["tasks"]
         r["starts"] = len(per_start(r["episodes"]))
         for m in ("E_pos", "E_head"):  # starts resampled, not episodes (per_start)
-            r[m] = metrics.overall_bootstrap(per_start(r["episodes"]), ref and per_start(ref), metric=m)
+            r[m] = metrics.overall_bootstrap(per_start(r["episodes"]), metric=m)
+        # paired with Base on the tasks both have (the device time can run out before a row has
+        # every task): each side's episodes of those tasks, from the same starts
+        common = [t for t in r["tasks"] if base is not None and t in base["tasks"]]
+        if r is base or not common:
+            continue
+        r["paired_tasks"] = common
+        mine = per_start([e for e in r["episodes"] if e["task"] in common])
+        ref = per_start([e for e in base["episodes"] if e["task"] in common])
+        for m in ("E_pos", "E_head"):
+            d = metrics.overall_bootstrap(mine, ref, metric=m)
+            r[m] |= {"diff": d["diff"], "diff_ci": d["diff_ci"]}
     md = ["| Row | variants | tasks (episodes; starts) | Overall E_pos (cm) [95% CI] | vs Base | Overall E_head (deg) "
           "[95% CI] | vs Base | SR (95% Wilson) |", "|" + "---|" * 8]
     for r in rows:
         sr = r["summary"]["success"]
         sr_cell = "–" if not sr else f"{100 * sr['rate']:.1f}% [{100 * sr['ci95'][0]:.1f}, {100 * sr['ci95'][1]:.1f}]"
-        n = len(r["tasks"])
-        on = (f" (on {n} task{'s' * (n != 1)})" if base is not None and "paired_tasks" in r
-              and n < len(base["tasks"]) else "")
+        n = len(r.get("paired_tasks", ()))
+        on = (f" (on {n} task{'s' * (n != 1)})" if n and (n < len(r["tasks"]) or n < len(base["tasks"])) else "")
         diff = {m: (f"{r[m]['diff']:+.1f} {_ci(r[m], 'diff_ci')}{on}" if "diff" in r[m] else "–")
                 for m in ("E_pos", "E_head")}
         md.append(f"| {r['label']} | {', '.join(r['variants']) or 'reference'} | {len(r['tasks'])} "

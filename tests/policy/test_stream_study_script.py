@@ -127,10 +127,15 @@ def test_table_pairs_a_short_row_with_base_on_its_tasks(tmp_path):
     _cell(root, "a_unified", t1, [0.5] * 6, device="cuda")  # scored on t1 only: paired with Base's t1
     _cell(root, "zero", t1, [2.0] * 6)
     _cell(root, "zero", t2, [2.0] * 6)
+    _cell(root, "eef_base", t1, [1.5] * 6)
+    _cell(root, "eef_base", ex.MM_TASKS[2], [9.0] * 6)  # a task Base lacks: not in the difference
     (root / "b_separate" / t1).mkdir(parents=True)  # a cell still being scored: no row yet
     res = packs_mod.table(root, tmp_path / "out")
     rows = {r["row"]: r for r in res["rows"]}
-    assert set(rows) == {"a_unified", "d_mixed_independent", "zero"}
+    assert set(rows) == {"a_unified", "d_mixed_independent", "zero", "eef_base"}
+    assert rows["eef_base"]["paired_tasks"] == [t1]
+    assert rows["eef_base"]["E_pos"]["diff"] == pytest.approx(50.0)  # 150 - 100 on t1
+    assert rows["eef_base"]["E_pos"]["overall"] == pytest.approx(525.0)  # its own row: both its tasks
     assert rows["a_unified"]["E_pos"]["diff"] == pytest.approx(-50.0)  # 50 cm - 100 cm, not - 200 cm
     assert rows["a_unified"]["paired_tasks"] == [t1]
     assert rows["zero"]["E_pos"]["diff"] == pytest.approx(0.0)  # both tasks: 200 cm - mean(100, 300)
