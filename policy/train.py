@@ -123,21 +123,22 @@ def resume_log(log_path: str, step: int) -> float:
         return 0.0
     with open(log_path) as f:
         lines = [x for x in f if x.strip()]
-    rows = []
+    keep: list[tuple[str, dict]] = []  # (line, its row)
     for x in lines:
         try:
-            rows.append(json.loads(x))
+            row = json.loads(x)
         except json.JSONDecodeError:  # a row cut off by the interruption
-            rows.append(None)
-    keep = [x for x, r in zip(lines, rows, strict=True) if r is not None and r["step"] <= step]
+            continue
+        if row["step"] <= step:
+            keep.append((x if x.endswith("\n") else x + "\n", row))
     if len(keep) != len(lines):
         tmp = log_path + ".tmp"  # the policy package imports no simulator code (uniwam_sim.fileio)
         with open(tmp, "w") as f:
-            f.write("".join(x if x.endswith("\n") else x + "\n" for x in keep))
+            f.write("".join(x for x, _ in keep))
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, log_path)
-    return float(json.loads(keep[-1]).get("time_s", 0.0)) if keep else 0.0
+    return float(keep[-1][1].get("time_s", 0.0)) if keep else 0.0
 
 
 def plot_losses(log_path: str, png_path: str) -> None:

@@ -133,9 +133,10 @@ def table(root: Path, out: Path) -> dict:
     base = next((r for r in rows if r["row"] == BASE), None)
     for r in rows:
         r["summary"] = metrics.summarize(r["episodes"])
-        r["starts"] = len(per_start(r["episodes"]))
+        starts = per_start(r["episodes"])
+        r["starts"] = len(starts)
         for m in ("E_pos", "E_head"):  # starts resampled, not episodes (per_start)
-            r[m] = metrics.overall_bootstrap(per_start(r["episodes"]), metric=m)
+            r[m] = metrics.overall_bootstrap(starts, metric=m)
         # paired with Base on the tasks both have (the device time can run out before a row has
         # every task): each side's episodes of those tasks, from the same starts
         common = [t for t in r["tasks"] if base is not None and t in base["tasks"]]
