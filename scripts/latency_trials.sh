@@ -4,7 +4,9 @@
 #
 #   source scripts/device_env.sh && bash scripts/latency_trials.sh            # every trial
 #   TRIALS="base nosplitk" bash scripts/latency_trials.sh                      # a subset, in order
+#   TRIALS="base@paper-noax combo@paper-noax" bash scripts/latency_trials.sh   # trial@preset
 #
+# `combo` is nosplitk and pdl together. A trial without @preset runs PRESET (default paper).
 # Each trial is its own process (the cuBLAS variables are read once per process) and writes
 # $OUT/lat_<trial>.json and .log; a trial that would overrun DEADLINE_S (seconds since start; the
 # device allows 600 a call) is skipped, and $OUT/lat_summary.json gives every trial's median with
@@ -12,58 +14,61 @@
 set -uo pipefail
 OUT=${OUT:-/tmp/latency_trials}; mkdir -p "$OUT"
 PY=${PY:-python3}
-TRIALS=${TRIALS:-"base nosplitk pdl tritongemm flex"}
+TRIALS=${TRIALS-"base nosplitk pdl combo flex tritongemm"}  # empty: only the summary
 DEADLINE_S=${DEADLINE_S:-560}
 PRESET=${PRESET:-paper}
 t0=$(date +%s)
-B=(benchmarks/inference.py --presets "$PRESET" --no-train)
-for trial in $TRIALS; do  # every name checked before the first (minutes-long) trial runs
-  case $trial in base|nosplitk|pdl|tritongemm|flex) ;;
-    *) echo "unknown trial $trial; valid: base nosplitk pdl tritongemm flex" >&2; exit 2 ;; esac
+VALID="base nosplitk pdl combo tritongemm flex"
+for spec in $TRIALS; do  # every name checked before the first (minutes-long) trial runs
+  case ${spec%@*} in base|nosplitk|pdl|combo|tritongemm|flex) ;;
+    *) echo "unknown trial ${spec%@*} in $spec; valid: $VALID (optionally @preset)" >&2; exit 2 ;; esac
 done
 
-for trial in $TRIALS; do
+for spec in $TRIALS; do
+  trial=${spec%@*}; preset=$PRESET; [[ $spec == *@* ]] && preset=${spec#*@}
+  name=$trial; [[ $preset != "$PRESET" ]] && name=${trial}_$preset
   # cap: the longest this trial took (or is expected to take) from a cold inductor cache
   case $trial in
-    base)       cap=220; env=(); args=(--modes compilefull+cudagraph) ;;
+    base)       cap=220; env=(); args=(--modes compilefull+cudagraph --profile) ;;
     nosplitk)   cap=130; env=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1); args=(--modes compilefull+cudagraph) ;;
     pdl)        cap=200; env=(); args=(--modes compilefull+cudagraph --inductor triton.enable_pdl=True) ;;
+    combo)      cap=200; env=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1); args=(--modes compilefull+cudagraph --inductor triton.enable_pdl=True --profile) ;;
     tritongemm) cap=240; env=(); args=(--modes autotune+cudagraph --inductor max_autotune_gemm_backends=TRITON) ;;
     flex)       cap=220; env=(); args=(--modes flex+cudagraph) ;;
   esac
   left=$(( DEADLINE_S - ($(date +%s) - t0) ))
-  if (( left < 60 )); then echo "skip $trial: ${left} s left"; continue; fi
+  if (( left < 60 )); then echo "skip $spec: ${left} s left"; continue; fi
   (( cap > left )) && cap=$left
   s=$(date +%s)
-  env "${env[@]}" timeout "$cap" $PY "${B[@]}" "${args[@]}" --out "$OUT/lat_$trial.json" > "$OUT/lat_$trial.log" 2>&1
-  echo "$trial: rc $? in $(( $(date +%s) - s )) s (cap $cap s)"
+  env "${env[@]}" timeout "$cap" $PY benchmarks/inference.py --presets "$preset" --no-train "${args[@]}" \
+    --out "$OUT/lat_$name.json" > "$OUT/lat_$name.log" 2>&1
+  echo "$spec: rc $? in $(( $(date +%s) - s )) s (cap $cap s)"
 done
 
-$PY - "$OUT" $TRIALS <<'EOF'
+# the summary covers every lat_*.json in $OUT, so a folder that gathers several calls' results is
+# summarised again by `TRIALS= OUT=<folder> bash scripts/latency_trials.sh`
+$PY - "$OUT" <<'EOF'
 import json, sys
 from pathlib import Path
-out, trials = Path(sys.argv[1]), sys.argv[2:]
+out = Path(sys.argv[1])
 rows = {}
-for t in trials:
-    f = out / f"lat_{t}.json"
-    if not f.is_file():
-        rows[t] = None
+for f in sorted(out.glob("lat_*.json")):
+    if f.stem == "lat_summary":
         continue
     d = json.loads(f.read_text())
     lat = d["latency"][0] if d["latency"] else {}
-    rows[t] = {"device": d["device"], "inductor_config": d.get("inductor_config"),
-               "modes": {m: {k: v.get(k) for k in ("median_ms", "min_ms", "setup_s", "max_abs_diff_vs_eager")}
-                         for m, v in lat.get("modes", {}).items()},
-               "best_phases": lat.get("best_phases")}
-base = rows.get("base")
-base_ms = base and min((m["median_ms"] for m in base["modes"].values() if m["median_ms"]), default=None)
-for t, r in rows.items():
-    if r:
-        best = min((m["median_ms"] for m in r["modes"].values() if m["median_ms"]), default=None)
-        r["best_median_ms"] = best
-        r["vs_base"] = best / base_ms if best and base_ms else None
-        print(f"{t:>10}: {best and round(best, 2)} ms" + (f" ({r['vs_base']:.3f} x base)" if r["vs_base"] else ""))
-    else:
-        print(f"{t:>10}: no result")
+    modes = {m: {k: v.get(k) for k in ("median_ms", "min_ms", "setup_s", "max_abs_diff_vs_eager")}
+             for m, v in lat.get("modes", {}).items()}
+    best = min((m["median_ms"] for m in modes.values() if m["median_ms"]), default=None)
+    rows[f.stem[4:]] = {"device": d["device"], "preset": lat.get("preset"), "time": d.get("time"),
+                        "inductor_config": d.get("inductor_config"), "modes": modes,
+                        "best_phases": lat.get("best_phases"), "best_median_ms": best}
+for name, r in rows.items():  # against the baseline of the same preset: base, base_<preset>
+    _, _, preset = name.partition("_")
+    base = rows.get("base" + (f"_{preset}" if preset else ""))
+    ok = bool(base and base["best_median_ms"] and r["best_median_ms"])
+    r["vs_base"] = r["best_median_ms"] / base["best_median_ms"] if ok else None
+    best = r["best_median_ms"]
+    print(f"{name:>22}: {best and round(best, 2)} ms" + (f" ({r['vs_base']:.3f} x base)" if ok else ""))
 (out / "lat_summary.json").write_text(json.dumps(rows, indent=1))
 EOF
