@@ -156,8 +156,10 @@ def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
 
 
 def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadline=None,
-                  eager_iters=None, on_mode=None):
-    """``on_mode(res)`` is called after every mode with the partial result (to save it)."""
+                  eager_iters=None, on_mode=None, pdl=None, attn=None):
+    """``on_mode(res)`` is called after every mode with the partial result (to save it);
+    ``pdl`` and ``attn`` are the samplers' programmatic-dependent-launch setting and attention
+    implementation (None: their defaults)."""
     cfg = _preset(preset)
     torch.manual_seed(0)
     with torch.device(dev):
@@ -206,7 +208,8 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
             continue
         t0 = time.perf_counter()
         try:
-            smp = eager if mode == "eager" else ActionSampler(model, tok, steps, mode)
+            smp = eager if mode == "eager" else ActionSampler(model, tok, steps, mode, pdl=pdl,
+                                                              attn_impl=attn)
             out = smp(counts, frame, ids, tmask, state, sv, noise)  # build / capture / compile
             setup_s = time.perf_counter() - t0
             n_it = eager_iters if (mode == "eager" and eager_iters) else iters
@@ -214,7 +217,8 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
                                    n_it, warmup)
             diff = max(float((out[s].float() - ref[s].float()).abs().max()) for s in out)
             res["modes"][mode] = {"median_ms": med, "min_ms": best, "setup_s": setup_s,
-                                  "iters": n_it, "max_abs_diff_vs_eager": diff}
+                                  "iters": n_it, "max_abs_diff_vs_eager": diff, "pdl": smp.pdl,
+                                  "attn_impl": smp.attn_impl}
             samplers[mode] = smp
             if "cudagraph" in mode and med < best_ms:
                 best_mode, best_ms = mode, med
@@ -329,8 +333,14 @@ def main(argv=None):
     p.add_argument("--inductor", action="append", default=[], metavar="KEY=VALUE",
                    help="set a torch._inductor.config entry for the compiled modes, e.g. "
                         "triton.enable_pdl=True (repeatable; recorded in the results)")
+    p.add_argument("--pdl", choices=("auto", "on", "off"), default="auto",
+                   help="programmatic dependent launch in the compiled CUDA-graph modes (auto: "
+                        "the sampler's default, on for compute capability >= 9.0)")
+    p.add_argument("--attn", choices=("sdpa", "flex", "math"), default=None,
+                   help="attention implementation of the samplers (default: the mode's)")
     a = p.parse_args(argv)
     inductor = set_inductor_config(a.inductor)
+    pdl = {"auto": None, "on": True, "off": False}[a.pdl]
     if a.threads:
         torch.set_num_threads(a.threads)
     if a.cpu:
@@ -378,7 +388,8 @@ def main(argv=None):
             dump()
 
         res, model, cfg = bench_latency(pr, dev, dtype, pm.split("/") if pm else modes, a.iters,
-                                        a.warmup, a.profile, deadline, a.eager_iters, partial)
+                                        a.warmup, a.profile, deadline, a.eager_iters, partial, pdl,
+                                        a.attn)
         out["latency"] = done
         if peaks:
             res["floor"] = _floor(model, cfg, res["rows"], res["euler_steps"],

@@ -19,7 +19,12 @@ FlexAttention, which inductor turns into generated Triton kernels, in place of c
 step's attentions are tiny, 32 queries over at most 160 keys, where a fixed-cost library
 kernel dominates).
 
-Static KV (``static_kv=True``, implied by the last two modes): the prefill allocates each
+Programmatic dependent launch (``pdl``; default on for CUDA devices of compute capability 9.0
+and up in the compiled CUDA-graph modes): inductor's Triton kernels launch while the kernel before
+them drains. Measured on an H200 (2026-12-21, ``benchmarks/results/latency_trials_H200.json``): the
+paper preset's call from 36.9 to 35.4 ms, the same outputs.
+
+Static KV (``static_kv=True``, implied by the last four modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
 slots in place, instead of concatenating context and action keys anew in every layer and step.
 """
@@ -30,7 +35,7 @@ import torch
 
 from .config import other_stream
 from .flow import inference_sigmas
-from .model import UniWAM
+from .model import ATTENTION_IMPLS, UniWAM
 
 __all__ = ["ActionSampler", "CPU_MODES", "MODES", "capture_graph", "compile_layers"]
 
@@ -68,11 +73,23 @@ def capture_graph(fn, warmup: int = 2):
     return g, out
 
 
+def pdl_supported(device: torch.device) -> bool:
+    """Programmatic dependent launch needs a CUDA device of compute capability 9.0+ (Hopper)."""
+    return device.type == "cuda" and torch.cuda.get_device_capability(device)[0] >= 9
+
+
 class ActionSampler:
     def __init__(self, model: UniWAM, tokenizer, steps: int = 10, mode: str = "eager",
-                 use_cache: bool = True, static_kv: bool | None = None):
+                 use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None,
+                 attn_impl: str | None = None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        dev = next(model.parameters()).device
+        if pdl is None:  # only the whole-graph compiled modes (the Triton kernels' launches)
+            pdl = mode in _STATIC_KV_MODES and "cudagraph" in mode and pdl_supported(dev)
+        elif pdl and not (mode in _STATIC_KV_MODES and pdl_supported(dev)):
+            raise ValueError(f"pdl=True needs a compiled static-KV mode {_STATIC_KV_MODES} on a "
+                             f"CUDA device of compute capability >= 9.0; got mode {mode!r} on {dev}")
         if mode != "eager" and not use_cache:
             raise ValueError("compile/cudagraph modes need use_cache=True")
         if static_kv is None:
@@ -80,8 +97,12 @@ class ActionSampler:
         if static_kv and not use_cache:
             raise ValueError("static_kv=True needs use_cache=True")
         self.model, self.tokenizer, self.steps, self.mode = model, tokenizer, steps, mode
-        self.use_cache, self.static_kv = use_cache, bool(static_kv)
-        self.attn_impl = "flex" if mode == "flex+cudagraph" else "sdpa"
+        self.use_cache, self.static_kv, self.pdl = use_cache, bool(static_kv), bool(pdl)
+        if attn_impl is None:
+            attn_impl = "flex" if mode == "flex+cudagraph" else "sdpa"
+        elif attn_impl not in ATTENTION_IMPLS:
+            raise ValueError(f"attn_impl must be one of {ATTENTION_IMPLS}; got {attn_impl!r}")
+        self.attn_impl = attn_impl
         self.k = model.cfg.train.sigma_k
         self.sigmas = [float(s) for s in inference_sigmas(steps, self.k)]
         self._encode = tokenizer.encode_current
@@ -95,12 +116,16 @@ class ActionSampler:
             compile_layers(model, tokenizer)
             self._encode = tokenizer.encode_current
         elif mode in _STATIC_KV_MODES:  # whole prefill / step graphs (cross-layer fusion)
-            self._encode = torch.compile(tokenizer.encode_current, dynamic=False)
-            self._prefill = torch.compile(model.prefill, dynamic=False)
+            opts = {"triton.enable_pdl": True} if self.pdl else {}
+            self._encode = torch.compile(tokenizer.encode_current, dynamic=False, options=opts)
+            self._prefill = torch.compile(model.prefill, dynamic=False, options=opts)
             # autotune only the step: its GEMMs are small (M = rows x H) and run 10x per call;
             # the prefill's are large and bandwidth-bound, where cuBLAS is already good
-            step_mode = "max-autotune-no-cudagraphs" if mode == "autotune+cudagraph" else None
-            self._step = torch.compile(model.action_step, dynamic=False, mode=step_mode)
+            if mode == "autotune+cudagraph":
+                from torch._inductor import list_mode_options
+
+                opts = {**list_mode_options("max-autotune-no-cudagraphs"), **opts}
+            self._step = torch.compile(model.action_step, dynamic=False, options=opts)
         self._graphs: dict = {}
 
     def kv_reserve(self, H: int) -> int:

@@ -29,12 +29,12 @@ for spec in $TRIALS; do
   name=$trial; [[ $preset != "$PRESET" ]] && name=${trial}_$preset
   # cap: the longest this trial took (or is expected to take) from a cold inductor cache
   case $trial in
-    base)       cap=220; env=(); args=(--modes compilefull+cudagraph --profile) ;;
-    nosplitk)   cap=130; env=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1); args=(--modes compilefull+cudagraph) ;;
-    pdl)        cap=200; env=(); args=(--modes compilefull+cudagraph --inductor triton.enable_pdl=True) ;;
-    combo)      cap=200; env=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1); args=(--modes compilefull+cudagraph --inductor triton.enable_pdl=True --profile) ;;
-    tritongemm) cap=240; env=(); args=(--modes autotune+cudagraph --inductor max_autotune_gemm_backends=TRITON) ;;
-    flex)       cap=220; env=(); args=(--modes flex+cudagraph) ;;
+    base)       cap=220; env=(); args=(--modes compilefull+cudagraph --pdl off --profile) ;;
+    nosplitk)   cap=130; env=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1); args=(--modes compilefull+cudagraph --pdl off) ;;
+    pdl)        cap=200; env=(); args=(--modes compilefull+cudagraph --pdl on) ;;
+    combo)      cap=200; env=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1); args=(--modes compilefull+cudagraph --pdl on --profile) ;;
+    tritongemm) cap=240; env=(); args=(--modes autotune+cudagraph --pdl off --inductor max_autotune_gemm_backends=TRITON) ;;
+    flex)       cap=220; env=(); args=(--modes flex+cudagraph --pdl off) ;;
   esac
   left=$(( DEADLINE_S - ($(date +%s) - t0) ))
   if (( left < 60 )); then echo "skip $spec: ${left} s left"; continue; fi

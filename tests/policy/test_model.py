@@ -266,9 +266,22 @@ def test_compilefull_sampler_equals_eager_on_cpu(model):
 
     tok, counts, inputs = _one_row_per_stream(model, 9, ["pick up the cup", "go to the table"], [True, True])
     fast = ActionSampler(model, tok, 10, mode="compilefull")
-    assert fast.static_kv and fast.attn_impl == "sdpa"
+    assert fast.static_kv and fast.attn_impl == "sdpa" and not fast.pdl  # PDL: CUDA sm90+ only
     for P in (0, 3):
         ref = ActionSampler(model, tok, 10)(counts, *inputs, P)
         out = fast(counts, *inputs, P)
         for s in ref:
             torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
+
+
+def test_pdl_is_refused_where_it_cannot_run(model):
+    """Programmatic dependent launch is the compiled CUDA modes' default on sm90+; asked for on
+    this CPU, or in a mode without inductor's whole graphs, the error names mode and device."""
+    from uniwam_policy.inference import ActionSampler, pdl_supported
+
+    tok = build_tokenizer(model.cfg.tokenizer).eval()
+    assert not pdl_supported(torch.device("cpu"))
+    assert not ActionSampler(model, tok, 10, mode="compilefull").pdl
+    for mode in ("compilefull", "eager"):
+        with pytest.raises(ValueError, match=f"pdl=True needs .*got mode '{mode}' on cpu"):
+            ActionSampler(model, tok, 10, mode=mode, pdl=True)
