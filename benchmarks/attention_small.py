@@ -11,6 +11,13 @@ one CUDA graph (so launch overhead from the host is gone, as in the sampler's gr
 - ``prefill``: 128 context queries over themselves, with the prefill's layout mask.
 
     python benchmarks/attention_small.py [--out results/attention_small_<card>.json]
+
+Measured on an H200 (2026-12-21, under ``attention_small`` in
+``benchmarks/results/latency_trials_H200.json``): alone, the written-out attention (two GEMMs
+around a fused fp32 softmax) takes 8.8-10.4 us a call against 14.6-15.1 us for SDPA. That does not
+carry over: with the model's attention written out the same way, the whole sampler call got 7.6 %
+slower (38.70 against 35.96 ms), and the code path was removed. In the compiled graph an SDPA call
+costs its 9.6 us kernel alone; here it is timed with the work around it.
 """
 
 from __future__ import annotations

@@ -156,10 +156,9 @@ def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
 
 
 def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadline=None,
-                  eager_iters=None, on_mode=None, pdl=None, attn=None):
+                  eager_iters=None, on_mode=None, pdl=None):
     """``on_mode(res)`` is called after every mode with the partial result (to save it);
-    ``pdl`` and ``attn`` are the samplers' programmatic-dependent-launch setting and attention
-    implementation (None: their defaults)."""
+    ``pdl`` is the samplers' programmatic-dependent-launch setting (None: their default)."""
     cfg = _preset(preset)
     torch.manual_seed(0)
     with torch.device(dev):
@@ -208,8 +207,7 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
             continue
         t0 = time.perf_counter()
         try:
-            smp = eager if mode == "eager" else ActionSampler(model, tok, steps, mode, pdl=pdl,
-                                                              attn_impl=attn)
+            smp = eager if mode == "eager" else ActionSampler(model, tok, steps, mode, pdl=pdl)
             out = smp(counts, frame, ids, tmask, state, sv, noise)  # build / capture / compile
             setup_s = time.perf_counter() - t0
             n_it = eager_iters if (mode == "eager" and eager_iters) else iters
@@ -336,8 +334,6 @@ def main(argv=None):
     p.add_argument("--pdl", choices=("auto", "on", "off"), default="auto",
                    help="programmatic dependent launch in the compiled CUDA-graph modes (auto: "
                         "the sampler's default, on for compute capability >= 9.0)")
-    p.add_argument("--attn", choices=("sdpa", "flex", "math"), default=None,
-                   help="attention implementation of the samplers (default: the mode's)")
     a = p.parse_args(argv)
     inductor = set_inductor_config(a.inductor)
     pdl = {"auto": None, "on": True, "off": False}[a.pdl]
@@ -388,8 +384,7 @@ def main(argv=None):
             dump()
 
         res, model, cfg = bench_latency(pr, dev, dtype, pm.split("/") if pm else modes, a.iters,
-                                        a.warmup, a.profile, deadline, a.eager_iters, partial, pdl,
-                                        a.attn)
+                                        a.warmup, a.profile, deadline, a.eager_iters, partial, pdl)
         out["latency"] = done
         if peaks:
             res["floor"] = _floor(model, cfg, res["rows"], res["euler_steps"],

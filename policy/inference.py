@@ -35,7 +35,7 @@ import torch
 
 from .config import other_stream
 from .flow import inference_sigmas
-from .model import ATTENTION_IMPLS, UniWAM
+from .model import UniWAM
 
 __all__ = ["ActionSampler", "CPU_MODES", "MODES", "capture_graph", "compile_layers"]
 
@@ -80,8 +80,7 @@ def pdl_supported(device: torch.device) -> bool:
 
 class ActionSampler:
     def __init__(self, model: UniWAM, tokenizer, steps: int = 10, mode: str = "eager",
-                 use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None,
-                 attn_impl: str | None = None):
+                 use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         dev = next(model.parameters()).device
@@ -98,11 +97,7 @@ class ActionSampler:
             raise ValueError("static_kv=True needs use_cache=True")
         self.model, self.tokenizer, self.steps, self.mode = model, tokenizer, steps, mode
         self.use_cache, self.static_kv, self.pdl = use_cache, bool(static_kv), bool(pdl)
-        if attn_impl is None:
-            attn_impl = "flex" if mode == "flex+cudagraph" else "sdpa"
-        elif attn_impl not in ATTENTION_IMPLS:
-            raise ValueError(f"attn_impl must be one of {ATTENTION_IMPLS}; got {attn_impl!r}")
-        self.attn_impl = attn_impl
+        self.attn_impl = "flex" if mode == "flex+cudagraph" else "sdpa"
         self.k = model.cfg.train.sigma_k
         self.sigmas = [float(s) for s in inference_sigmas(steps, self.k)]
         self._encode = tokenizer.encode_current

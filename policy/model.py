@@ -182,7 +182,7 @@ def build_mask(
     return m
 
 
-ATTENTION_IMPLS = ("sdpa", "flex", "math")
+ATTENTION_IMPLS = ("sdpa", "flex")
 
 
 def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None,
@@ -191,20 +191,12 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
     broadcastable to (B, h, Nq, Nk), True = may attend -> (B, h, Nq, hd).
 
     ``impl="sdpa"``: ``F.scaled_dot_product_attention`` (cuDNN / mem-efficient kernels on GPU).
-    ``impl="math"``: the product, softmax (fp32) and product written out, which inductor
-    compiles to two library GEMMs around one fused softmax kernel; at the sampler's tiny shapes
-    (32 queries, at most 160 keys) that beats the fused library kernels' fixed cost.
     ``impl="flex"``: ``torch.nn.attention.flex_attention`` with the mask applied as a score_mod;
     under ``torch.compile`` it becomes one generated Triton kernel. For inference graphs only:
     uncompiled it runs an unfused reference implementation.
     """
     if impl == "sdpa":
         return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
-    if impl == "math":
-        s = (q @ k.transpose(-1, -2)).float() * q.shape[-1] ** -0.5  # (B, h, Nq, Nk)
-        if mask is not None:
-            s = s.masked_fill(~mask, float("-inf"))
-        return s.softmax(-1).to(v.dtype) @ v
     if impl != "flex":
         raise ValueError(f"attention impl must be one of {ATTENTION_IMPLS}; got {impl!r}")
     from torch.nn.attention.flex_attention import flex_attention
