@@ -65,9 +65,7 @@ def main(argv=None) -> int:
             for path in sorted(Path(tmp, "eval", row).glob("*/results.json")):
                 old = json.loads(path.read_text())
                 c = old["config"]
-                cfg = EvalConfig(task=c["task"], embodiment=c["embodiment"], policy=c["policy"], episodes=c["episodes"],
-                                 seed=c["seed"], workers=a.workers, render_quality=c["render_quality"],
-                                 execute_steps=c["execute_steps"], video_episodes=(), env_kwargs=c["env_kwargs"])
+                cfg = EvalConfig.replay(c, workers=a.workers)
                 new = evaluate(cfg, Path(a.work) / row / c["task"], progress=False)
                 cells[f"{row}/{c['task']}"] = r = _compare(old, new)
                 print(f"{row:6s} {c['task']:15s} max dE_pos {r['max_dE_pos_cm']:.2e} cm, max dE_head "

@@ -69,9 +69,7 @@ def main(argv=None) -> int:
         p.error(f"--checkpoint {a.checkpoint!r} holds no checkpoint (train_state.json missing)")
     other = json.loads(Path(a.cell).read_text())
     c = other["config"]
-    cfg = EvalConfig(task=c["task"], embodiment=c["embodiment"], policy=a.checkpoint, episodes=c["episodes"],
-                     seed=c["seed"], workers=a.workers, render_quality=c["render_quality"],
-                     execute_steps=c["execute_steps"], video_episodes=(), device=a.device, env_kwargs=c["env_kwargs"])
+    cfg = EvalConfig.replay(c, policy=a.checkpoint, workers=a.workers, device=a.device)
     t0 = time.perf_counter()
     here = evaluate(cfg, Path(a.work) / c["task"], progress=True)
     out = {"benchmark": "stream_cell_paths", "task": c["task"], "checkpoint": a.checkpoint,

@@ -86,6 +86,20 @@ def test_stand_still_scores_its_true_distance(tmp_path):
     assert res["summary"]["E_pos_cm"]["overall"] > 50
 
 
+def test_a_recorded_config_replays_the_same_episodes_with_overrides(tmp_path):
+    """``EvalConfig.replay`` rebuilds a results.json's run (how the benchmarks rescore a
+    committed cell): same starts and scores; overrides replace only what they name."""
+    kw = dict(policy="zero", episodes=2, seed=11, env_kwargs={"observe_images": False})
+    first = evaluate(EvalConfig(workers=2, **kw), tmp_path / "a", progress=False)
+    recorded = json.loads((tmp_path / "a" / "results.json").read_text())["config"]
+    cfg = EvalConfig.replay(recorded, workers=1)
+    assert (cfg.workers, cfg.video_episodes, cfg.env_kwargs) == (1, (), {"observe_images": False})
+    again = evaluate(cfg, tmp_path / "b", progress=False)
+    assert [e["initial_config"] for e in again["episodes"]] == [e["initial_config"] for e in first["episodes"]]
+    assert [e["E_pos_cm"] for e in again["episodes"]] == [e["E_pos_cm"] for e in first["episodes"]]
+    assert EvalConfig.replay(recorded, policy="expert").policy == "expert"
+
+
 def test_policies_without_images_get_no_camera_observations(tmp_path):
     from uniwam_sim.registry import make
 

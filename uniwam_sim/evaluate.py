@@ -61,6 +61,16 @@ class EvalConfig:
             raise ValueError(f"workers must be >= 1; got {self.workers}")
         check_policy_mode(self.policy, self.policy_mode, self.device)
 
+    @classmethod
+    def replay(cls, recorded: dict, **overrides) -> EvalConfig:
+        """The config that runs a recorded evaluation's episodes again (``results.json``'s
+        ``config``): same task, embodiment, policy, episodes, seed, rendering, execution and env
+        arguments, so the same starts; no videos; ``overrides`` (workers, device, policy, ...)
+        replace what differs on this run."""
+        keep = ("task", "embodiment", "policy", "episodes", "seed", "render_quality",
+                "execute_steps", "env_kwargs")
+        return cls(**({k: recorded[k] for k in keep} | {"video_episodes": ()} | overrides))
+
 
 def episode_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
