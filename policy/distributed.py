@@ -431,6 +431,7 @@ def train_distributed(args) -> int:
     from .tokenizer import build_tokenizer
     from .train import (
         LOG_KEYS,
+        adopt_tokenizer,
         check_resume_seed,
         load_sources,
         lr_at,
@@ -494,12 +495,8 @@ def train_distributed(args) -> int:
                 core = UniWAM(cfg)
             tokenizer = build_tokenizer(cfg.tokenizer)
             stats = compute_norm_stats(sources, cfg, seed=args.seed)
-            if args.tokenizer_from:  # as in train.main: every rank reads the same weights
-                from .checkpoint import load_tokenizer
-
-                tokenizer = load_tokenizer(args.tokenizer_from, cfg.tokenizer)
-                state["tokenizer_trained"] = True
-                state["tokenizer_from"] = os.path.abspath(args.tokenizer_from)
+            if args.tokenizer_from:  # every rank reads the same weights
+                tokenizer = adopt_tokenizer(args.tokenizer_from, cfg, state)
                 if env.is_main:
                     save_checkpoint(args.out, core, tokenizer, cfg, stats, state)
                 dist.barrier()

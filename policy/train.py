@@ -215,6 +215,18 @@ def _stat_windows(sampler: StreamSampler, seed: int, want: int = 16) -> int:
     return n
 
 
+def adopt_tokenizer(path: str, cfg: UniWAMConfig, state: dict, device="cpu"):
+    """``--tokenizer-from``: the frozen tokenizer of the checkpoint at ``path`` (whose tokenizer
+    config must equal ``cfg``'s), marked in the run's ``state`` as trained, so no tokenizer phase
+    runs, now or on a resume."""
+    from .checkpoint import load_tokenizer
+
+    tokenizer = load_tokenizer(path, cfg.tokenizer, device)
+    state["tokenizer_trained"] = True
+    state["tokenizer_from"] = os.path.abspath(path)
+    return tokenizer
+
+
 def check_resume_seed(state: dict, seed: int, out: str) -> None:
     """A resumed run must draw the batches and noise of an uninterrupted one: refuse another
     ``--seed`` than the checkpoint's."""
@@ -270,11 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         tokenizer = build_tokenizer(cfg.tokenizer).to(device)
         stats = compute_norm_stats(sources, cfg, seed=args.seed)
         if args.tokenizer_from:
-            from .checkpoint import load_tokenizer
-
-            tokenizer = load_tokenizer(args.tokenizer_from, cfg.tokenizer, device)
-            state["tokenizer_trained"] = True
-            state["tokenizer_from"] = os.path.abspath(args.tokenizer_from)
+            tokenizer = adopt_tokenizer(args.tokenizer_from, cfg, state, device)
             save_checkpoint(args.out, model, tokenizer, cfg, stats, state)
     if not state.get("tokenizer_trained"):
         train_tokenizer(tokenizer, sampler, cfg, args.seed, device, args.out, progress)
