@@ -180,6 +180,23 @@ def test_dataset_windows_and_npz_export(reference, tmp_path):
     assert full["actions"].shape == (row["frames"] - 1, 3)
 
 
+def test_dataset_keeps_only_its_most_recent_episodes_decoded(reference):
+    from uniwam_sim.mapdata.dataset import MapDataWindows
+
+    ds = MapDataWindows(reference, horizon=8, cache_episodes=1)
+    assert len(ds.rows) >= 2
+    first = ds.episode(0)
+    assert ds.episode(0) is first  # kept
+    ds.episode(1)
+    assert list(ds._cache) == [1]  # the bound holds: episode 0 was dropped
+    again = ds.episode(0)
+    assert again is not first and np.array_equal(again["frames"], first["frames"])
+    none = MapDataWindows(reference, cache_episodes=0)
+    assert np.array_equal(none.episode(0)["frames"], first["frames"]) and not none._cache
+    with pytest.raises(ValueError, match="cache_episodes must be >= 0; got -1"):
+        MapDataWindows(reference, cache_episodes=-1)
+
+
 def test_plots(reference):
     from uniwam_sim.mapdata.plots import plot_dataset
 

@@ -21,6 +21,7 @@ frames with ``aux_valid`` (horizon, 6), ``state`` (S,), ``instruction``.
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -64,12 +65,16 @@ def _manifest(data_dir) -> list[dict]:
 
 class MapDataWindows:
     """Training windows over a mapdata directory (see the module docstring). ``ids``: optional
-    subset of episode ids (e.g. a MAP-Bench split); episodes are decoded lazily and cached."""
+    subset of episode ids (e.g. a MAP-Bench split); episodes are decoded lazily, and the
+    ``cache_episodes`` most recently used stay decoded (an episode's frames are tens of MB, so a
+    whole dataset would not fit in memory; 0 keeps none)."""
 
     def __init__(self, data_dir, *, horizon: int = 32, n_obs: int = 1, obs_stride: int = 4, ids=None,
-                 cache: bool = True):
+                 cache_episodes: int = 32):
         if horizon < 1 or n_obs < 1 or obs_stride < 1:
             raise ValueError(f"horizon, n_obs, obs_stride must be >= 1; got {horizon}, {n_obs}, {obs_stride}")
+        if cache_episodes < 0:
+            raise ValueError(f"cache_episodes must be >= 0; got {cache_episodes}")
         self.data_dir = Path(data_dir)
         rows = _manifest(data_dir)
         if ids is not None:
@@ -78,18 +83,21 @@ class MapDataWindows:
         self.rows = sorted(rows, key=lambda r: r["id"])
         self.horizon, self.n_obs, self.obs_stride = horizon, n_obs, obs_stride
         self.index = [(i, t) for i, r in enumerate(self.rows) for t in range(r["frames"] - 1)]
-        self._cache: dict[int, dict] = {}
-        self.cache = cache
+        self._cache: OrderedDict[int, dict] = OrderedDict()  # episode index -> decoded, LRU order
+        self.cache_episodes = cache_episodes
 
     def __len__(self) -> int:
         return len(self.index)
 
     def episode(self, i: int) -> dict:
         if i in self._cache:
+            self._cache.move_to_end(i)
             return self._cache[i]
         ep = load_episode(self.data_dir / self.rows[i]["path"])
-        if self.cache:
+        if self.cache_episodes:
             self._cache[i] = ep
+            if len(self._cache) > self.cache_episodes:
+                self._cache.popitem(last=False)
         return ep
 
     def __getitem__(self, k: int) -> dict:
