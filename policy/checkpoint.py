@@ -33,7 +33,7 @@ from .model import UniWAM
 from .tokenizer import build_tokenizer
 
 __all__ = ["save_checkpoint", "load_checkpoint", "load_tokenizer", "has_checkpoint",
-           "export_checkpoint", "recover_checkpoint"]
+           "export_checkpoint", "recover_checkpoint", "write_text_atomic"]
 
 _FILES = ("model.safetensors", "config.json", "norm_stats.json", "train_state.json")
 # every file a save owns, in the order they are moved in (train_state.json last)
@@ -55,13 +55,18 @@ def _fsync(path: str) -> None:
         os.close(fd)
 
 
-def _atomic_json(path: str, obj) -> None:
+def write_text_atomic(path: str, text: str) -> None:
+    """Replace ``path`` with ``text`` whole or not at all (tmp file, fsync, rename)."""
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def _atomic_json(path: str, obj) -> None:
+    write_text_atomic(path, json.dumps(obj, indent=1))
 
 
 def _atomic_st(path: str, tensors: dict) -> None:

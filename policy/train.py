@@ -28,7 +28,13 @@ import time
 import numpy as np
 import torch
 
-from .checkpoint import has_checkpoint, load_checkpoint, recover_checkpoint, save_checkpoint
+from .checkpoint import (
+    has_checkpoint,
+    load_checkpoint,
+    recover_checkpoint,
+    save_checkpoint,
+    write_text_atomic,
+)
 from .config import PRESETS, UniWAMConfig, get_preset
 from .data import InMemorySource, collate, compute_norm_stats, from_directory, synthetic_episodes
 from .model import UniWAM
@@ -132,12 +138,7 @@ def resume_log(log_path: str, step: int) -> float:
         if row["step"] <= step:
             keep.append((x if x.endswith("\n") else x + "\n", row))
     if len(keep) != len(lines):
-        tmp = log_path + ".tmp"  # the policy package imports no simulator code (uniwam_sim.fileio)
-        with open(tmp, "w") as f:
-            f.write("".join(x for x, _ in keep))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, log_path)
+        write_text_atomic(log_path, "".join(x for x, _ in keep))
     return float(keep[-1][1].get("time_s", 0.0)) if keep else 0.0
 
 
