@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+from _episodes import paired_deltas
 from _machine import describe
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,15 +31,15 @@ ROWS = ("zero", "expert")
 
 def _compare(old: dict, new: dict) -> dict:
     """Per-episode differences of two results dicts scored from the same starts."""
-    pairs = list(zip(old["episodes"], new["episodes"], strict=True))
-    d_pos = [abs(a["E_pos_cm"] - b["E_pos_cm"]) for a, b in pairs]
-    d_head = [abs(a["E_head_deg"] - b["E_head_deg"]) for a, b in pairs]
+    d = paired_deltas(old, new)
+    pairs = d["pairs"]
     changed = [{"index": a["index"], "range": a["range"], "success_committed": a["success"], "success_now": b["success"],
                 "stop_reason_committed": a["stop_reason"], "stop_reason_now": b["stop_reason"],
                 "final_pose_committed": a["final_pose"], "final_pose_now": b["final_pose"],
-                "final_xy_apart_m": float(np.hypot(*np.subtract(a["final_pose"][:2], b["final_pose"][:2])))}
-               for a, b in pairs if a["success"] != b["success"]]
-    return {"episodes": len(pairs), "max_dE_pos_cm": max(d_pos), "max_dE_head_deg": max(d_head),
+                "final_xy_apart_m": float(apart)}
+               for (a, b), apart in zip(pairs, d["final_xy_apart_m"], strict=True) if a["success"] != b["success"]]
+    return {"episodes": len(pairs), "max_dE_pos_cm": float(d["dE_pos_cm"].max()),
+            "max_dE_head_deg": float(d["dE_head_deg"].max()),
             "successes_committed": sum(a["success"] for a, _ in pairs), "successes_now": sum(b["success"] for _, b in pairs),
             "E_pos_overall_committed": old["summary"]["E_pos_cm"]["overall"],
             "E_pos_overall_now": new["summary"]["E_pos_cm"]["overall"], "success_changed": changed,

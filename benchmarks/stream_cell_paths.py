@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _episodes import paired_deltas
 from _machine import describe
 
 
@@ -29,13 +30,8 @@ def compare(other: dict, here: dict) -> dict:
     """Episode-by-episode differences of two results dicts scored from the same starts."""
     from uniwam_sim import metrics
 
-    pairs = list(zip(other["episodes"], here["episodes"], strict=True))
-    for a, b in pairs:
-        if (a["index"], a["seed"]) != (b["index"], b["seed"]):
-            raise ValueError(f"episode {a['index']} (seed {a['seed']}) is paired with {b['index']} ({b['seed']})")
-    d_pos = np.array([abs(a["E_pos_cm"] - b["E_pos_cm"]) for a, b in pairs])
-    d_head = np.array([abs(a["E_head_deg"] - b["E_head_deg"]) for a, b in pairs])
-    apart = np.array([np.hypot(*np.subtract(a["final_pose"][:2], b["final_pose"][:2])) for a, b in pairs])
+    d = paired_deltas(other, here)
+    pairs, d_pos, d_head, apart = d["pairs"], d["dE_pos_cm"], d["dE_head_deg"], d["final_xy_apart_m"]
     paired = {m: metrics.overall_bootstrap(here["episodes"], other["episodes"], metric=m) for m in ("E_pos", "E_head")}
     return {
         "episodes": len(pairs),
