@@ -20,9 +20,12 @@ PRESET=${PRESET:-paper}
 t0=$(date +%s)
 VALID="base nosplitk pdl combo tritongemm flex"
 for spec in $TRIALS; do  # every name checked before the first (minutes-long) trial runs
-  case ${spec%@*} in base|nosplitk|pdl|combo|tritongemm|flex) ;;
-    *) echo "unknown trial ${spec%@*} in $spec; valid: $VALID (optionally @preset)" >&2; exit 2 ;; esac
+  if [[ " $VALID " != *" ${spec%@*} "* ]]; then
+    echo "unknown trial ${spec%@*} in $spec; valid: $VALID (optionally @preset)" >&2; exit 2
+  fi
 done
+# no cuBLASLt / cuBLAS workspace, so no split-K GEMMs (recent torch can share one workspace)
+NO_SPLITK=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1)
 
 for spec in $TRIALS; do
   trial=${spec%@*}; preset=$PRESET; [[ $spec == *@* ]] && preset=${spec#*@}
@@ -30,9 +33,9 @@ for spec in $TRIALS; do
   # cap: the longest this trial took (or is expected to take) from a cold inductor cache
   case $trial in
     base)       cap=220; env=(); args=(--modes compilefull+cudagraph --pdl off --profile) ;;
-    nosplitk)   cap=130; env=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1); args=(--modes compilefull+cudagraph --pdl off) ;;
+    nosplitk)   cap=130; env=("${NO_SPLITK[@]}"); args=(--modes compilefull+cudagraph --pdl off) ;;
     pdl)        cap=200; env=(); args=(--modes compilefull+cudagraph --pdl on) ;;
-    combo)      cap=200; env=(CUBLASLT_WORKSPACE_SIZE=0 CUBLAS_WORKSPACE_CONFIG=:0:1); args=(--modes compilefull+cudagraph --pdl on --profile) ;;
+    combo)      cap=200; env=("${NO_SPLITK[@]}"); args=(--modes compilefull+cudagraph --pdl on --profile) ;;
     tritongemm) cap=240; env=(); args=(--modes autotune+cudagraph --pdl off --inductor max_autotune_gemm_backends=TRITON) ;;
     flex)       cap=220; env=(); args=(--modes flex+cudagraph --pdl off) ;;
   esac
