@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import statistics
 import sys
 import time
@@ -155,10 +156,35 @@ def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
             "prefill_plus_steps_ms": pre + smp.steps * step}
 
 
+def parse_blocks(spec: str):
+    """"bk=64,bn=32" -> ``fused.Blocks`` with those fields (the rest default)."""
+    import dataclasses
+
+    from uniwam_policy.fused import Blocks
+
+    names = {f.name for f in dataclasses.fields(Blocks)}
+    kw = {}
+    for item in filter(None, spec.split(",")):
+        key, eq, val = item.partition("=")
+        if not eq or key not in names or not val.isdigit():
+            raise ValueError(f"fused blocks item {item!r}: want NAME=INT with NAME one of "
+                             f"{sorted(names)}")
+        kw[key] = int(val)
+    return Blocks(**kw)
+
+
+def _sampler(model, tok, steps, mode, pdl):
+    """``mode`` may be ``fused+cudagraph[bk=64,bn=32]``: the fused mode with those tile sizes."""
+    base, _, spec = mode.partition("[")
+    blocks = parse_blocks(spec.rstrip("]")) if spec else None
+    return ActionSampler(model, tok, steps, base, pdl=pdl, fused_blocks=blocks)
+
+
 def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadline=None,
                   eager_iters=None, on_mode=None, pdl=None):
     """``on_mode(res)`` is called after every mode with the partial result (to save it);
-    ``pdl`` is the samplers' programmatic-dependent-launch setting (None: their default)."""
+    ``pdl`` is the samplers' programmatic-dependent-launch setting (None: their default).
+    Every CUDA-graph mode also gets its ``phases`` (prefill alone, one step alone)."""
     cfg = _preset(preset)
     torch.manual_seed(0)
     with torch.device(dev):
@@ -207,7 +233,7 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
             continue
         t0 = time.perf_counter()
         try:
-            smp = eager if mode == "eager" else ActionSampler(model, tok, steps, mode, pdl=pdl)
+            smp = eager if mode == "eager" else _sampler(model, tok, steps, mode, pdl)
             out = smp(counts, frame, ids, tmask, state, sv, noise)  # build / capture / compile
             setup_s = time.perf_counter() - t0
             n_it = eager_iters if (mode == "eager" and eager_iters) else iters
@@ -218,6 +244,9 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
                                   "iters": n_it, "max_abs_diff_vs_eager": diff, "pdl": smp.pdl,
                                   "attn_impl": smp.attn_impl}
             samplers[mode] = smp
+            if "cudagraph" in mode and dev.type == "cuda":
+                res["modes"][mode]["phases"] = _phases(smp, counts, frame, ids, tmask, state,
+                                                       sv, noise, iters, warmup)
             if "cudagraph" in mode and med < best_ms:
                 best_mode, best_ms = mode, med
         except Exception as e:  # report, don't hide
@@ -228,11 +257,7 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
     if best_mode is not None and dev.type == "cuda":
         res["best_mode"] = best_mode
         smp = samplers[best_mode]
-        try:  # where the optimised call spends its time: prefill vs one step, kernel counts
-            res["best_phases"] = _phases(smp, counts, frame, ids, tmask, state, sv, noise,
-                                         iters, warmup)
-        except Exception as e:
-            res["best_phases"] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+        res["best_phases"] = res["modes"][best_mode]["phases"]
         if profile:
             try:
                 res["best_profile_one_call"] = _profile(smp.graph_replay_only)
@@ -348,7 +373,8 @@ def main(argv=None):
     presets = (a.presets or ("paper,small" if gpu else "tiny,small")).split(",")
     if not gpu and "paper" in presets:
         raise ValueError("the paper preset (5.6B params) is GPU-only; use --presets tiny,small")
-    modes = (a.modes or ("eager,cudagraph" if gpu else "eager")).split(",")
+    # commas inside [...] belong to a fused mode's tile spec: "fused+cudagraph[bn=32,bk=128]"
+    modes = re.split(r",(?![^\[]*\])", a.modes or ("eager,cudagraph" if gpu else "eager"))
     if not gpu and any(m != "eager" for m in modes):
         raise ValueError(f"modes {modes}: only eager runs on CPU")
     torch.backends.cuda.matmul.allow_tf32 = True

@@ -17,7 +17,9 @@ whose Triton matmuls can take the bias/activation/residual epilogues and avoid s
 reduction kernels); ``flex+cudagraph`` (``compilefull+cudagraph`` with every attention through
 FlexAttention, which inductor turns into generated Triton kernels, in place of cuDNN SDPA: the
 step's attentions are tiny, 32 queries over at most 160 keys, where a fixed-cost library
-kernel dominates).
+kernel dominates); ``fused+cudagraph`` (``compilefull+cudagraph`` with each Euler step's action
+layers run as the hand-written Triton kernels of :mod:`.fused`, 8 per layer instead of about 23;
+arch "mixed" only).
 
 Programmatic dependent launch (``pdl``; default on for CUDA devices of compute capability 9.0
 and up in the compiled CUDA-graph modes): inductor's Triton kernels launch while the kernel before
@@ -40,9 +42,10 @@ from .model import UniWAM
 __all__ = ["ActionSampler", "CPU_MODES", "MODES", "capture_graph", "compile_layers"]
 
 MODES = ("eager", "compile", "cudagraph", "compile+cudagraph", "compilefull+cudagraph",
-         "autotune+cudagraph", "flex+cudagraph", "compilefull")
+         "autotune+cudagraph", "flex+cudagraph", "fused+cudagraph", "compilefull")
 CPU_MODES = ("eager", "compilefull")  # the others capture CUDA graphs or need CUDA's inductor paths
-_STATIC_KV_MODES = ("compilefull+cudagraph", "autotune+cudagraph", "flex+cudagraph", "compilefull")
+_STATIC_KV_MODES = ("compilefull+cudagraph", "autotune+cudagraph", "flex+cudagraph",
+                    "fused+cudagraph", "compilefull")
 
 
 def compile_layers(model: UniWAM, tokenizer=None) -> None:
@@ -80,7 +83,8 @@ def pdl_supported(device: torch.device) -> bool:
 
 class ActionSampler:
     def __init__(self, model: UniWAM, tokenizer, steps: int = 10, mode: str = "eager",
-                 use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None):
+                 use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None,
+                 fused_blocks=None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         dev = next(model.parameters()).device
@@ -89,6 +93,8 @@ class ActionSampler:
         elif pdl and not (mode in _STATIC_KV_MODES and pdl_supported(dev)):
             raise ValueError(f"pdl=True needs a compiled static-KV mode {_STATIC_KV_MODES} on a "
                              f"CUDA device of compute capability >= 9.0; got mode {mode!r} on {dev}")
+        if fused_blocks is not None and mode != "fused+cudagraph":
+            raise ValueError(f"fused_blocks is for mode 'fused+cudagraph', not {mode!r}")
         if mode != "eager" and not use_cache:
             raise ValueError("compile/cudagraph modes need use_cache=True")
         if static_kv is None:
@@ -120,7 +126,12 @@ class ActionSampler:
                 from torch._inductor import list_mode_options
 
                 opts = {**list_mode_options("max-autotune-no-cudagraphs"), **opts}
-            self._step = torch.compile(model.action_step, dynamic=False, options=opts)
+            if mode == "fused+cudagraph":
+                from .fused import FusedActionStep
+
+                self._step = FusedActionStep(model, fused_blocks, pdl=self.pdl)
+            else:
+                self._step = torch.compile(model.action_step, dynamic=False, options=opts)
         self._graphs: dict = {}
 
     def kv_reserve(self, H: int) -> int:

@@ -24,6 +24,10 @@ PY=${PYTHON:-python3}
 # `torch` would pull a multi-GB CUDA build.
 .venv/bin/python -m pip install -q --disable-pip-version-check "torch==2.13.0"
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,ray,mjx,lerobot]"
+# Triton for the fused action step's tests (its CPU interpreter runs the kernels). Only where
+# torch brought none: a CUDA build of torch pins its own Triton, which must stay.
+.venv/bin/python -c "import triton" 2>/dev/null \
+  || .venv/bin/python -m pip install -q --disable-pip-version-check "triton==3.9.0"
 # openpi's own client, for the wire-compatibility test. --no-deps: it pins numpy<2, but the
 # client module runs on numpy 2 and needs nothing beyond msgpack and websockets.
 .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps "openpi-client==0.1.2"

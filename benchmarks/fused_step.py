@@ -1,0 +1,120 @@
+"""One Euler action step of the paper preset: the fused Triton step (``policy/fused.py``) against
+the model's own step, each replayed as a CUDA graph, over a list of tile configurations.
+
+    python benchmarks/fused_step.py --out benchmarks/results/fused_step_<card>.json
+    python benchmarks/fused_step.py --blocks "" --blocks bn=32 --blocks bm=32,num_stages=3
+
+For each ``--blocks`` spec (``NAME=INT,...`` over ``fused.Blocks``; "" is the default) it prints
+and records the median step time, the largest difference to the eager step, and with
+``--profile`` the kernel-time table of one replay. ``--compiled`` also times the step that the
+``compilefull+cudagraph`` mode runs (torch.compile of ``UniWAM.action_step``, about a minute to
+compile). GPU only: bf16, random weights, 1 manip + 1 nav row, H = 32.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import inference as bench  # noqa: E402  (also makes uniwam_policy importable from a checkout)
+from uniwam_policy.fused import FusedActionStep  # noqa: E402
+from uniwam_policy.model import STREAM_DIMS, UniWAM  # noqa: E402
+from uniwam_policy.tokenizer import build_tokenizer  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--preset", default="paper", help="paper, paper-noax, small, ...")
+    p.add_argument("--blocks", action="append", default=None, metavar="SPEC",
+                   help='fused.Blocks fields, e.g. "bn=32,num_stages=3", plus pdl=1 for programmatic '
+                        'dependent launch (repeatable; "" = defaults)')
+    p.add_argument("--iters", type=int, default=50)
+    p.add_argument("--profile", action="store_true", help="kernel table of the first spec")
+    p.add_argument("--compiled", action="store_true", help="also time the compiled step")
+    p.add_argument("--out", default=None)
+    a = p.parse_args(argv)
+    if not torch.cuda.is_available():
+        raise SystemExit("benchmarks/fused_step.py needs a CUDA GPU")
+    torch.set_grad_enabled(False)  # inference only (the graphs capture no autograd state)
+    specs = a.blocks if a.blocks is not None else [""]
+    # all parsed before the slow setup; "pdl=1" in a spec is the launch option, not a tile size
+    pdls = ["pdl=1" in s.split(",") for s in specs]
+    blocks = [bench.parse_blocks(",".join(i for i in s.split(",") if i not in ("pdl=0", "pdl=1")))
+              for s in specs]
+    dev = torch.device("cuda")
+    cfg = bench._preset(a.preset)
+    torch.manual_seed(0)
+    with dev:
+        model = UniWAM(cfg)
+        tok = build_tokenizer(cfg.tokenizer)
+    model, tok = model.to(torch.bfloat16).eval(), tok.to(torch.bfloat16).eval()
+    counts, B, H = {"manip": 1, "nav": 1}, 2, cfg.model.horizon
+    g = torch.Generator().manual_seed(0)
+    h, w = cfg.tokenizer.canvas_hw
+    frame = (torch.rand(B, 3, h, w, generator=g) * 2 - 1).to(dev, torch.bfloat16)
+    ids, tmask = model.text.tokenize(["pick up the red cup", "go to the kitchen table"])
+    state = torch.randn(B, cfg.model.state_dim, generator=g).to(dev, torch.bfloat16)
+    sv = torch.ones(B, dtype=torch.bool, device=dev)
+    x = {s: torch.randn(1, H, STREAM_DIMS[s], generator=g).to(dev) for s in ("manip", "nav")}
+    sig = torch.full((B, H), 0.5, device=dev)
+    with torch.no_grad():
+        lat = tok.encode_current(frame)
+        cache = model.prefill(counts, lat, ids.to(dev), tmask.to(dev), state, sv,
+                              reserve=model.action_tokens(H))
+        ref = model.action_step(cache, x, sig)
+    name = torch.cuda.get_device_name(dev)
+    out = {"device": name, "torch": torch.__version__, "preset": a.preset, "rows": B,
+           "horizon": H, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+           "what": "one action step (all action layers), CUDA-graph replay, median ms",
+           "fused": []}
+    path = a.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                 "fused_step_" + "".join(c if c.isalnum() else "_" for c in name)
+                                 + ".json")
+
+    def dump():
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        with open(path, "w") as f:
+            json.dump(out, f, indent=1)
+
+    def timed(step):
+        with torch.no_grad():
+            got = step(cache, x, sig)
+            diff = max(float((got[s].float() - ref[s].float()).abs().max()) for s in ref)
+            return bench._graph_ms(lambda: step(cache, x, sig), a.iters, 5), diff
+
+    for i, (spec, bl, pdl) in enumerate(zip(specs, blocks, pdls, strict=True)):
+        row = {"blocks": spec, "resolved": {**bl.__dict__, "pdl": pdl}}
+        try:
+            step = FusedActionStep(model, bl, pdl=pdl)
+            (med, best), diff = timed(step)
+            row.update(median_ms=med, min_ms=best, max_abs_diff_vs_eager_step=diff)
+            if a.profile and i == 0:
+                g_step, _ = bench.capture_graph(lambda step=step: step(cache, x, sig))
+                row["profile_one_step"] = bench._profile(g_step.replay, top=16)
+        except Exception as e:  # report, don't hide
+            row["error"] = f"{type(e).__name__}: {str(e)[:300]}"
+        out["fused"].append(row)
+        print(json.dumps({k: v for k, v in row.items() if k != "profile_one_step"}), flush=True)
+        dump()
+    if a.compiled:
+        t0 = time.perf_counter()
+        step = torch.compile(model.action_step, dynamic=False)
+        (med, best), diff = timed(step)
+        out["compiled"] = {"median_ms": med, "min_ms": best, "max_abs_diff_vs_eager_step": diff,
+                           "setup_s": time.perf_counter() - t0}
+        print(json.dumps(out["compiled"]), flush=True)
+    eager_med, _ = bench._graph_ms(lambda: model.action_step(cache, x, sig), a.iters, 5)
+    out["eager_in_graph_ms"] = eager_med
+    dump()
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

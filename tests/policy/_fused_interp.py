@@ -1,0 +1,125 @@
+"""Checks of ``uniwam_policy.fused`` run under Triton's CPU interpreter.
+
+``TRITON_INTERPRET=1`` must be set before triton decorates the kernels, so ``test_fused.py``
+runs this file in a subprocess: ``python _fused_interp.py CASE``. Exits non-zero on failure."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _inputs import model_inputs  # noqa: E402
+from uniwam_policy.config import get_preset  # noqa: E402
+from uniwam_policy.flow import euler_sample  # noqa: E402
+from uniwam_policy.fused import Blocks, FusedActionStep  # noqa: E402
+from uniwam_policy.model import UniWAM  # noqa: E402
+
+COUNTS = {"manip": 2, "nav": 1}
+
+
+def _setup(model_over: dict | None = None, seed: int = 0):
+    cfg = get_preset("tiny")
+    if model_over:
+        cfg = cfg.replace(model=model_over)
+    torch.manual_seed(seed)
+    m = UniWAM(cfg).eval()
+    with torch.no_grad():  # O(1) velocities, so an absolute tolerance means something
+        for head in m.action_head.values():
+            head.weight.normal_(0.0, 0.3)
+    inp = model_inputs(cfg, COUNTS, seed=3)
+    inp["text_mask"][0, 5:] = False  # a padded instruction: the cross-attention key mask
+    inp["text_mask"][2, 1:] = False
+    args = {k: inp[k] for k in ("counts", "lat_cur", "text_ids", "text_mask", "state",
+                                "state_valid")}
+    return cfg, m, inp, args
+
+
+@torch.no_grad()
+def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool = True) -> None:
+    """One step equals the model's own action step, and so do the cache slots it writes."""
+    cfg, m, inp, args = _setup(model_over)
+    H = cfg.model.horizon
+    ref_cache = m.prefill(**args, reserve=H)
+    cache = m.prefill(**args, reserve=H)
+    sig = torch.full((3, H), 0.6)
+    sig[:, :2] = 0.0  # a committed prefix: clean tokens, another modulation
+    ref = m.action_step(ref_cache, inp["actions"], sig)
+    step = FusedActionStep(m, blocks)
+    out = step(cache, inp["actions"], sig)
+    for s in ref:
+        scale = float(ref[s].abs().max())
+        assert scale > 0.1, f"{s}: velocity scale {scale} too small to test against"
+        err = float((out[s] - ref[s]).abs().max())
+        assert err < 2e-5 * max(1.0, scale), f"{s}: fused vs eager max |diff| {err}"
+    for i, (a, b) in enumerate(zip(ref_cache.k + ref_cache.v, cache.k + cache.v, strict=True)):
+        err = float((a - b).abs().max())
+        assert err < 2e-5, f"KV buffer {i}: fused vs eager max |diff| {err}"
+    if repeatable:  # split-K sums in a fixed order: bitwise repeatable
+        again = step(cache, inp["actions"], sig)
+        for s in out:
+            assert torch.equal(again[s], out[s]), f"{s}: a second call differs"
+
+
+@torch.no_grad()
+def check_euler() -> None:
+    """The sampler loop (prefix re-imposed each step) over the fused step equals the eager one."""
+    cfg, m, inp, args = _setup()
+    H = cfg.model.horizon
+    ref_cache, cache = m.prefill(**args, reserve=H), m.prefill(**args, reserve=H)
+    noise = {s: torch.randn_like(v) for s, v in inp["actions"].items()}
+    prefix = {s: torch.randn_like(v) for s, v in noise.items()}
+    step = FusedActionStep(m)
+    a = euler_sample(lambda x, sg: m.action_step(ref_cache, x, sg), noise, 3, prefix=prefix,
+                     prefix_len=2)
+    b = euler_sample(lambda x, sg: step(cache, x, sg), noise, 3, prefix=prefix, prefix_len=2)
+    for s in a:
+        err = float((a[s] - b[s]).abs().max())
+        assert err < 5e-5, f"{s}: 3-step Euler fused vs eager max |diff| {err}"
+
+
+@torch.no_grad()
+def check_errors() -> None:
+    cfg, m, inp, args = _setup()
+    cache = m.prefill(**args)  # no action slots reserved
+    sig = torch.full((3, cfg.model.horizon), 0.5)
+    try:
+        FusedActionStep(m)(cache, inp["actions"], sig)
+    except ValueError as e:
+        assert "reserve" in str(e), e
+    else:
+        raise AssertionError("a cache without action slots was accepted")
+    for bad in ({"arch": "unified"}, {"arch": "concat"}):
+        _, mb, _, _ = _setup(bad)
+        try:
+            FusedActionStep(mb)
+        except ValueError as e:
+            assert bad["arch"] in str(e) and "mixed" in str(e), e
+        else:
+            raise AssertionError(f"arch {bad['arch']} was accepted")
+    try:
+        Blocks(bk=48)
+    except ValueError as e:
+        assert "bk" in str(e) and "48" in str(e), e
+    else:
+        raise AssertionError("Blocks(bk=48) was accepted")
+
+
+CASES = {
+    "default": lambda: check_step(None, None),
+    "one_split": lambda: check_step(None, Blocks(target_ctas=1, bn=32, bk=32)),
+    "atomic": lambda: check_step(None, Blocks(atomic=1), repeatable=False),
+    "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
+                                 "qk_norm": False}, None),
+    "euler": check_euler,
+    "errors": check_errors,
+}
+
+if __name__ == "__main__":
+    if os.environ.get("TRITON_INTERPRET") != "1":
+        raise SystemExit("run with TRITON_INTERPRET=1 (Triton's CPU interpreter)")
+    for name in sys.argv[1:] or CASES:
+        CASES[name]()
+        print(f"ok {name}", flush=True)

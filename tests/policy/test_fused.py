@@ -1,0 +1,43 @@
+"""The fused Triton action step (``uniwam_policy.fused``) against the model's own step.
+
+The kernels run on this CPU through Triton's interpreter, in a subprocess because
+``TRITON_INTERPRET=1`` must be set before the kernels are decorated. The checks themselves are
+in ``_fused_interp.py``."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+triton = pytest.importorskip("triton", reason="the fused step's kernels need triton")
+_version = tuple(int(p) for p in triton.__version__.split(".")[:2])
+if _version < (3, 9):  # older interpreters fail on numpy 2.4's scalar conversion
+    pytest.skip(f"triton {triton.__version__}'s CPU interpreter is too old (needs >= 3.9)",
+                allow_module_level=True)
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _run(*cases: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "TRITON_INTERPRET": "1"}
+    return subprocess.run([sys.executable, os.path.join(HERE, "_fused_interp.py"), *cases],
+                          env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_fused_step_matches_the_model():
+    """Default tiles (split-K with its deterministic reduction), a single split, fp32-atomic
+    split-K, a layer without cross-attention / causal mask / qk-norm, a 3-step Euler loop with a
+    committed prefix, and the errors for what the kernels do not support."""
+    r = _run("default", "one_split", "atomic", "plain", "euler", "errors")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.split() == ["ok", "default", "ok", "one_split", "ok", "atomic", "ok",
+                                "plain", "ok", "euler", "ok", "errors"], r.stdout
+
+
+def test_interpreter_checks_refuse_to_run_compiled():
+    """Without the interpreter the checks would try to compile for a GPU this CPU lacks."""
+    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
+    r = subprocess.run([sys.executable, os.path.join(HERE, "_fused_interp.py"), "default"],
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "TRITON_INTERPRET=1" in r.stderr
