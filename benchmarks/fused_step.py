@@ -32,8 +32,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--preset", default="paper", help="paper, paper-noax, small, ...")
     p.add_argument("--blocks", action="append", default=None, metavar="SPEC",
-                   help='fused.Blocks fields, e.g. "bn=32,num_stages=3", plus pdl=1 for programmatic '
-                        'dependent launch (repeatable; "" = defaults)')
+                   help='fused.Blocks fields, e.g. "bn=32,num_stages=3", plus pdl=1 for '
+                        'programmatic dependent launch (repeatable; "" = defaults)')
     p.add_argument("--iters", type=int, default=50)
     p.add_argument("--profile", action="store_true", help="kernel table of the first spec")
     p.add_argument("--compiled", action="store_true", help="also time the compiled step")

@@ -370,7 +370,7 @@ def main(argv=None):
     gpu = dev.type == "cuda"
     if gpu and not torch.cuda.is_available():
         raise ValueError("--device cuda but CUDA is not available; use --cpu")
-    presets = (a.presets or ("paper,small" if gpu else "tiny,small")).split(",")
+    presets = re.split(r",(?![^\[]*\])", a.presets or ("paper,small" if gpu else "tiny,small"))
     if not gpu and "paper" in presets:
         raise ValueError("the paper preset (5.6B params) is GPU-only; use --presets tiny,small")
     # commas inside [...] belong to a fused mode's tile spec: "fused+cudagraph[bn=32,bk=128]"
