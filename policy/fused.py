@@ -187,17 +187,26 @@ if triton is not None:
             tl.store(at, acc.to(v_ptr.dtype.element_ty), mask=ok)
 
     @triton.jit
-    def _residual_epilogue(acc, offs_m, offs_n, b_ptr, x_ptr, stride_xm, mod_ptr, stride_modm,
-                           modp_ptr, M, N, G: tl.constexpr):
-        """x += [gate *] (acc + b), x fp32."""
-        ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
-        acc += tl.load(b_ptr + offs_n, mask=offs_n < N, other=0.0).to(tl.float32)[None, :]
+    def _gated(acc, bias_w, offs_m, offs_n, b_ptr, mod_ptr, stride_modm, modp_ptr, M, N,
+               G: tl.constexpr):
+        """[gate *] (acc + bias_w * b): the gate is column block G of the token's modulation
+        (M, 6, N) plus the layer's own (6, N); G < 0: no gate."""
+        acc += bias_w * tl.load(b_ptr + offs_n, mask=offs_n < N, other=0.0).to(tl.float32)[None, :]
         if G >= 0:
+            ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
             g = (tl.load(mod_ptr + offs_m[:, None] * stride_modm + G * N + offs_n[None, :],
                          mask=ok, other=0.0).to(tl.float32)
                  + tl.load(modp_ptr + G * N + offs_n, mask=offs_n < N,
                            other=0.0).to(tl.float32)[None, :])
             acc = acc * g
+        return acc
+
+    @triton.jit
+    def _residual_epilogue(acc, offs_m, offs_n, b_ptr, x_ptr, stride_xm, mod_ptr, stride_modm,
+                           modp_ptr, M, N, G: tl.constexpr):
+        """x += [gate *] (acc + b), x fp32."""
+        ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
+        acc = _gated(acc, 1.0, offs_m, offs_n, b_ptr, mod_ptr, stride_modm, modp_ptr, M, N, G)
         at = x_ptr + offs_m[:, None] * stride_xm + offs_n[None, :]
         tl.store(at, tl.load(at, mask=ok, other=0.0) + acc, mask=ok)
 
@@ -222,15 +231,10 @@ if triton is not None:
         if SPLIT == 1:
             _residual_epilogue(acc, offs_m, offs_n, b_ptr, x_ptr, stride_xm, mod_ptr,
                                stride_modm, modp_ptr, M, N, G)
-        elif ATOMIC:
+        elif ATOMIC:  # the bias once, by split 0
             ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
-            if pid_s == 0:
-                acc += tl.load(b_ptr + offs_n, mask=offs_n < N, other=0.0).to(tl.float32)[None, :]
-            if G >= 0:
-                acc = acc * (tl.load(mod_ptr + offs_m[:, None] * stride_modm + G * N
-                                     + offs_n[None, :], mask=ok, other=0.0).to(tl.float32)
-                             + tl.load(modp_ptr + G * N + offs_n, mask=offs_n < N,
-                                       other=0.0).to(tl.float32)[None, :])
+            acc = _gated(acc, (pid_s == 0).to(tl.float32), offs_m, offs_n, b_ptr, mod_ptr,
+                         stride_modm, modp_ptr, M, N, G)
             tl.atomic_add(x_ptr + offs_m[:, None] * stride_xm + offs_n[None, :], acc, mask=ok,
                           sem="relaxed")
         else:
