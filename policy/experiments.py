@@ -230,10 +230,10 @@ def _hash(obj) -> str:
 
 
 def _write_json(path: Path, obj) -> None:
+    from .checkpoint import write_text_atomic
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=str))
-    os.replace(tmp, path)
+    write_text_atomic(str(path), json.dumps(obj, indent=1, default=str))
 
 
 def _read_json(path: Path):
