@@ -23,10 +23,12 @@ arch "mixed" only).
 
 Programmatic dependent launch (``pdl``; default on for CUDA devices of compute capability 9.0
 and up in the compiled CUDA-graph modes): inductor's Triton kernels launch while the kernel before
-them drains. Measured on an H200 (2026-12-21, ``benchmarks/results/latency_trials_H200.json``): the
-paper preset's call from 36.9 to 35.4 ms, the same outputs.
+them drains (in ``fused+cudagraph`` the fused step's kernels as well). Measured on an H200
+(2026-12-21, ``benchmarks/results/latency_trials_H200.json``): the paper preset's call from 36.9
+to 35.4 ms, the same outputs. ``fused+cudagraph`` takes it to 29.2 ms, and to 26.5 ms with
+``fused_blocks=fused.Blocks(bn=64, atomic=1)`` (``benchmarks/results/fused_H200.json``).
 
-Static KV (``static_kv=True``, implied by the last four modes): the prefill allocates each
+Static KV (``static_kv=True``, implied by the last five modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
 slots in place, instead of concatenating context and action keys anew in every layer and step.
 """
