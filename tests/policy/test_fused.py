@@ -41,3 +41,20 @@ def test_interpreter_checks_refuse_to_run_compiled():
     r = subprocess.run([sys.executable, os.path.join(HERE, "_fused_interp.py"), "default"],
                        env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode != 0 and "TRITON_INTERPRET=1" in r.stderr
+
+
+def test_sampler_takes_tiles_only_in_the_fused_mode():
+    import torch
+    from uniwam_policy.config import get_preset
+    from uniwam_policy.fused import Blocks
+    from uniwam_policy.inference import ActionSampler
+    from uniwam_policy.model import UniWAM
+    from uniwam_policy.tokenizer import build_tokenizer
+
+    cfg = get_preset("tiny")
+    torch.manual_seed(0)
+    model, tok = UniWAM(cfg).eval(), build_tokenizer(cfg.tokenizer).eval()
+    with pytest.raises(ValueError, match="fused_blocks.*fused\\+cudagraph.*'eager'"):
+        ActionSampler(model, tok, mode="eager", fused_blocks=Blocks())
+    with pytest.raises(ValueError, match="Blocks.bn must be a power of two >= 16, got 24"):
+        Blocks(bn=24)
