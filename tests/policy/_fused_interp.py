@@ -110,6 +110,8 @@ def check_errors() -> None:
 CASES = {
     "default": lambda: check_step(None, None),
     "one_split": lambda: check_step(None, Blocks(target_ctas=1, bn=32, bk=32)),
+    # 24 token rows in two 16-row tiles, key blocks of 16: partial tiles everywhere
+    "row_tiles": lambda: check_step(None, Blocks(bm=16, bn=16, bk=32, bkv=16)),
     "atomic": lambda: check_step(None, Blocks(atomic=1), repeatable=False),
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),

@@ -26,13 +26,14 @@ def _run(*cases: str) -> subprocess.CompletedProcess:
 
 
 def test_fused_step_matches_the_model():
-    """Default tiles (split-K with its deterministic reduction), a single split, fp32-atomic
+    """Default tiles (split-K with its deterministic reduction), a single split, token rows in
+    several tiles, fp32-atomic
     split-K, a layer without cross-attention / causal mask / qk-norm, a 3-step Euler loop with a
     committed prefix, and the errors for what the kernels do not support."""
-    r = _run("default", "one_split", "atomic", "plain", "euler", "errors")
+    cases = ("default", "one_split", "row_tiles", "atomic", "plain", "euler", "errors")
+    r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert r.stdout.split() == ["ok", "default", "ok", "one_split", "ok", "atomic", "ok",
-                                "plain", "ok", "euler", "ok", "errors"], r.stdout
+    assert r.stdout.split() == [w for c in cases for w in ("ok", c)], r.stdout
 
 
 def test_interpreter_checks_refuse_to_run_compiled():
