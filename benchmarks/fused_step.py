@@ -23,7 +23,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import inference as bench  # noqa: E402  (also makes uniwam_policy importable from a checkout)
-from uniwam_policy.fused import FusedActionStep  # noqa: E402
+from uniwam_policy.fused import Blocks, FusedActionStep  # noqa: E402
 from uniwam_policy.model import STREAM_DIMS, UniWAM  # noqa: E402
 from uniwam_policy.tokenizer import build_tokenizer  # noqa: E402
 
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     specs = a.blocks if a.blocks is not None else [""]
     # all parsed before the slow setup; "pdl=1" in a spec is the launch option, not a tile size
     pdls = ["pdl=1" in s.split(",") for s in specs]
-    blocks = [bench.parse_blocks(",".join(i for i in s.split(",") if i not in ("pdl=0", "pdl=1")))
+    blocks = [Blocks.from_spec(",".join(i for i in s.split(",") if i not in ("pdl=0", "pdl=1")))
               for s in specs]
     dev = torch.device("cuda")
     cfg = bench._preset(a.preset)

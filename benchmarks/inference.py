@@ -156,27 +156,14 @@ def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
             "prefill_plus_steps_ms": pre + smp.steps * step}
 
 
-def parse_blocks(spec: str):
-    """"bk=64,bn=32" -> ``fused.Blocks`` with those fields (the rest default)."""
-    import dataclasses
-
-    from uniwam_policy.fused import Blocks
-
-    names = {f.name for f in dataclasses.fields(Blocks)}
-    kw = {}
-    for item in filter(None, spec.split(",")):
-        key, eq, val = item.partition("=")
-        if not eq or key not in names or not val.isdigit():
-            raise ValueError(f"fused blocks item {item!r}: want NAME=INT with NAME one of "
-                             f"{sorted(names)}")
-        kw[key] = int(val)
-    return Blocks(**kw)
-
-
 def _sampler(model, tok, steps, mode, pdl):
     """``mode`` may be ``fused+cudagraph[bk=64,bn=32]``: the fused mode with those tile sizes."""
     base, _, spec = mode.partition("[")
-    blocks = parse_blocks(spec.rstrip("]")) if spec else None
+    blocks = None
+    if spec:
+        from uniwam_policy.fused import Blocks
+
+        blocks = Blocks.from_spec(spec.rstrip("]"))
     return ActionSampler(model, tok, steps, base, pdl=pdl, fused_blocks=blocks)
 
 

@@ -36,7 +36,7 @@ Tests run these kernels on CPU through Triton's interpreter (``TRITON_INTERPRET=
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 
@@ -64,6 +64,19 @@ class Blocks:
     num_warps: int = 4
     num_stages: int = 4
     atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
+
+    @classmethod
+    def from_spec(cls, spec: str) -> Blocks:
+        """``"bn=64,atomic=1"`` -> ``Blocks(bn=64, atomic=1)``; "" -> the defaults."""
+        names = [f.name for f in fields(cls)]
+        kw = {}
+        for item in filter(None, spec.split(",")):
+            key, eq, val = item.strip().partition("=")
+            if not eq or key not in names or not val.isdigit():
+                raise ValueError(f"tile spec item {item!r}: want NAME=INT with NAME one of "
+                                 f"{names}")
+            kw[key] = int(val)
+        return cls(**kw)
 
     def __post_init__(self):
         for name in ("bm", "bk", "bn", "bkv"):

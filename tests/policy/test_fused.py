@@ -59,3 +59,15 @@ def test_sampler_takes_tiles_only_in_the_fused_mode():
         ActionSampler(model, tok, mode="eager", fused_blocks=Blocks())
     with pytest.raises(ValueError, match="Blocks.bn must be a power of two >= 16, got 24"):
         Blocks(bn=24)
+
+
+def test_tile_specs():
+    from uniwam_policy.fused import Blocks
+
+    assert Blocks.from_spec("") == Blocks()
+    assert Blocks.from_spec("bn=64, atomic=1") == Blocks(bn=64, atomic=1)
+    for bad in ("bq=3", "bn", "bn=x"):
+        with pytest.raises(ValueError, match=f"tile spec item '{bad}'.*'bm'"):
+            Blocks.from_spec(bad)
+    with pytest.raises(ValueError, match="Blocks.atomic must be 0 or 1, got 2"):
+        Blocks.from_spec("atomic=2")
