@@ -337,6 +337,12 @@ class FusedActionStep:
             raise ImportError("FusedActionStep needs the `triton` package (pip install triton)")
         if model.arch != "mixed":
             raise ValueError(f"FusedActionStep supports arch 'mixed' only; got {model.arch!r}")
+        # the kernels index weights as dense row-major (N, K) and vectors as dense
+        bad = [n for n, p in model.layers.named_parameters() if ".action." in f".{n}"
+               and not p.is_contiguous()]
+        if bad:
+            raise ValueError(f"FusedActionStep needs contiguous action-expert weights; "
+                             f"not contiguous: {bad[:4]}")
         self.model = model
         self.blocks = blocks or Blocks()
         self.m = model.cfg.model
@@ -437,6 +443,9 @@ class FusedActionStep:
         if cache.k[0].shape[2] != n_ctx + Na:
             raise ValueError(f"static KV cache has {cache.k[0].shape[2] - n_ctx} action slots, "
                              f"this step has {Na} action tokens")
+        caches = [*cache.k, *cache.v, *(t for t in cache.ck + cache.cv if t is not None)]
+        if any(t.stride(-1) != 1 for t in caches):  # the kernels step the head dim by 1
+            raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
         emb_a, mod_a = model._action_time(model._tok_sigma(act_sigma), counts)  # (B, Na, 6, D)
         mod = mod_a.reshape(M, 6 * D).contiguous()  # columns: c * D + channel
         x = xa.reshape(M, D).to(torch.float32, copy=True)  # (M, D) fp32 residual stream

@@ -71,3 +71,18 @@ def test_tile_specs():
             Blocks.from_spec(bad)
     with pytest.raises(ValueError, match="Blocks.atomic must be 0 or 1, got 2"):
         Blocks.from_spec("atomic=2")
+
+
+def test_refuses_weights_the_kernels_would_misread():
+    import torch
+    from uniwam_policy.config import get_preset
+    from uniwam_policy.fused import FusedActionStep
+    from uniwam_policy.model import UniWAM
+
+    torch.manual_seed(0)
+    m = UniWAM(get_preset("tiny"))
+    FusedActionStep(m)  # as built: accepted
+    w = m.layers[1].action.ffn[0].weight
+    w.data = w.data.t().contiguous().t()  # same values, column-major storage
+    with pytest.raises(ValueError, match=r"contiguous.*1\.action\.ffn\.0\.weight"):
+        FusedActionStep(m)
