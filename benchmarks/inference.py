@@ -156,6 +156,12 @@ def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
             "prefill_plus_steps_ms": pre + smp.steps * step}
 
 
+def split_list(text: str) -> list[str]:
+    """Split a --modes / --presets list on commas outside [...]: the commas of a fused mode's
+    tile spec, "fused+cudagraph[bn=64,atomic=1]", stay with it."""
+    return re.split(r",(?![^\[]*\])", text)
+
+
 def _sampler(model, tok, steps, mode, pdl):
     """``mode`` may be ``fused+cudagraph[bk=64,bn=32]``: the fused mode with those tile sizes."""
     base, _, spec = mode.partition("[")
@@ -357,11 +363,10 @@ def main(argv=None):
     gpu = dev.type == "cuda"
     if gpu and not torch.cuda.is_available():
         raise ValueError("--device cuda but CUDA is not available; use --cpu")
-    presets = re.split(r",(?![^\[]*\])", a.presets or ("paper,small" if gpu else "tiny,small"))
+    presets = split_list(a.presets or ("paper,small" if gpu else "tiny,small"))
     if not gpu and "paper" in presets:
         raise ValueError("the paper preset (5.6B params) is GPU-only; use --presets tiny,small")
-    # commas inside [...] belong to a fused mode's tile spec: "fused+cudagraph[bn=32,bk=128]"
-    modes = re.split(r",(?![^\[]*\])", a.modes or ("eager,cudagraph" if gpu else "eager"))
+    modes = split_list(a.modes or ("eager,cudagraph" if gpu else "eager"))
     if not gpu and any(m != "eager" for m in modes):
         raise ValueError(f"modes {modes}: only eager runs on CPU")
     torch.backends.cuda.matmul.allow_tf32 = True

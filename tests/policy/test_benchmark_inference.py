@@ -1,4 +1,4 @@
-"""benchmarks/inference.py's --inductor KEY=VALUE parsing (the run itself needs a GPU)."""
+"""benchmarks/inference.py's --inductor KEY=VALUE and list parsing (the run itself needs a GPU)."""
 
 import pytest
 from _scripts import load_repo_script
@@ -26,3 +26,11 @@ def test_inductor_entries_are_set_and_recorded(bench):
 def test_bad_inductor_entries_name_the_problem(bench, item, msg):
     with pytest.raises(ValueError, match=msg):
         bench.set_inductor_config([item])
+
+
+def test_lists_keep_a_tile_spec_whole(bench):
+    assert bench.split_list("fused+cudagraph[bn=64,atomic=1],compilefull+cudagraph") == [
+        "fused+cudagraph[bn=64,atomic=1]", "compilefull+cudagraph"]
+    assert bench.split_list("paper:fused+cudagraph[bn=64,atomic=1]/eager,small") == [
+        "paper:fused+cudagraph[bn=64,atomic=1]/eager", "small"]
+    assert bench.split_list("eager") == ["eager"]
