@@ -18,8 +18,8 @@ reduction kernels); ``flex+cudagraph`` (``compilefull+cudagraph`` with every att
 FlexAttention, which inductor turns into generated Triton kernels, in place of cuDNN SDPA: the
 step's attentions are tiny, 32 queries over at most 160 keys, where a fixed-cost library
 kernel dominates); ``fused+cudagraph`` (``compilefull+cudagraph`` with each Euler step's action
-layers run as the hand-written Triton kernels of :mod:`.fused`, 8 per layer instead of about 23;
-arch "mixed" only).
+layers run as the hand-written Triton kernels of :mod:`.fused`, 11 per layer instead of about
+23; arch "mixed" only).
 
 Programmatic dependent launch (``pdl``; default on for CUDA devices of compute capability 9.0
 and up in the compiled CUDA-graph modes): inductor's Triton kernels launch while the kernel before
