@@ -24,8 +24,6 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import inference as bench  # noqa: E402  (also makes uniwam_policy importable from a checkout)
 from uniwam_policy.fused import Blocks, FusedActionStep  # noqa: E402
-from uniwam_policy.model import STREAM_DIMS, UniWAM  # noqa: E402
-from uniwam_policy.tokenizer import build_tokenizer  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -44,29 +42,18 @@ def main(argv=None) -> int:
     torch.set_grad_enabled(False)  # inference only (the graphs capture no autograd state)
     specs = a.blocks if a.blocks is not None else [""]
     # all parsed before the slow setup; "pdl=1" in a spec is the launch option, not a tile size
-    pdls = ["pdl=1" in s.split(",") for s in specs]
-    blocks = [Blocks.from_spec(",".join(i for i in s.split(",") if i not in ("pdl=0", "pdl=1")))
-              for s in specs]
+    items = [[i.strip() for i in s.split(",")] for s in specs]
+    pdls = ["pdl=1" in it for it in items]
+    blocks = [Blocks.from_spec(",".join(i for i in it if i not in ("pdl=0", "pdl=1")))
+              for it in items]
     dev = torch.device("cuda")
-    cfg = bench._preset(a.preset)
-    torch.manual_seed(0)
-    with dev:
-        model = UniWAM(cfg)
-        tok = build_tokenizer(cfg.tokenizer)
-    model, tok = model.to(torch.bfloat16).eval(), tok.to(torch.bfloat16).eval()
-    counts, B, H = {"manip": 1, "nav": 1}, 2, cfg.model.horizon
-    g = torch.Generator().manual_seed(0)
-    h, w = cfg.tokenizer.canvas_hw
-    frame = (torch.rand(B, 3, h, w, generator=g) * 2 - 1).to(dev, torch.bfloat16)
-    ids, tmask = model.text.tokenize(["pick up the red cup", "go to the kitchen table"])
-    state = torch.randn(B, cfg.model.state_dim, generator=g).to(dev, torch.bfloat16)
-    sv = torch.ones(B, dtype=torch.bool, device=dev)
-    x = {s: torch.randn(1, H, STREAM_DIMS[s], generator=g).to(dev) for s in ("manip", "nav")}
+    cfg, model, tok, counts, frame, ids, tmask, state, sv, x = bench.latency_setup(
+        a.preset, dev, torch.bfloat16)  # the inputs benchmarks/inference.py times
+    B, H = frame.shape[0], cfg.model.horizon
     sig = torch.full((B, H), 0.5, device=dev)
     with torch.no_grad():
         lat = tok.encode_current(frame)
-        cache = model.prefill(counts, lat, ids.to(dev), tmask.to(dev), state, sv,
-                              reserve=model.action_tokens(H))
+        cache = model.prefill(counts, lat, ids, tmask, state, sv, reserve=model.action_tokens(H))
         ref = model.action_step(cache, x, sig)
     name = torch.cuda.get_device_name(dev)
     out = {"device": name, "torch": torch.__version__, "preset": a.preset, "rows": B,

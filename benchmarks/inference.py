@@ -173,11 +173,11 @@ def _sampler(model, tok, steps, mode, pdl):
     return ActionSampler(model, tok, steps, base, pdl=pdl, fused_blocks=blocks)
 
 
-def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadline=None,
-                  eager_iters=None, on_mode=None, pdl=None):
-    """``on_mode(res)`` is called after every mode with the partial result (to save it);
-    ``pdl`` is the samplers' programmatic-dependent-launch setting (None: their default).
-    Every CUDA-graph mode also gets its ``phases`` (prefill alone, one step alone)."""
+def latency_setup(preset, dev, dtype):
+    """The latency benchmarks' model and inputs: random weights (seed 0) in ``dtype``, one manip
+    and one nav row, a random frame, two instructions, a random state, and noise of the
+    horizon. -> (cfg, model, tokenizer, counts, frame, text_ids, text_mask, state, state_valid,
+    noise)."""
     cfg = _preset(preset)
     torch.manual_seed(0)
     with torch.device(dev):
@@ -191,11 +191,21 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
     g = torch.Generator().manual_seed(0)
     frame = (torch.rand(B, 3, h, w, generator=g) * 2 - 1).to(dev, dtype)
     ids, tmask = model.text.tokenize(["pick up the red cup", "go to the kitchen table"])
-    ids, tmask = ids.to(dev), tmask.to(dev)
     state = torch.randn(B, cfg.model.state_dim, generator=g).to(dev, dtype)
     sv = torch.ones(B, dtype=torch.bool, device=dev)
-    Hz = cfg.model.horizon
-    noise = {s: torch.randn(1, Hz, STREAM_DIMS[s], generator=g).to(dev) for s in ("manip", "nav")}
+    noise = {s: torch.randn(1, cfg.model.horizon, STREAM_DIMS[s], generator=g).to(dev)
+             for s in ("manip", "nav")}
+    return cfg, model, tok, counts, frame, ids.to(dev), tmask.to(dev), state, sv, noise
+
+
+def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadline=None,
+                  eager_iters=None, on_mode=None, pdl=None):
+    """``on_mode(res)`` is called after every mode with the partial result (to save it);
+    ``pdl`` is the samplers' programmatic-dependent-launch setting (None: their default).
+    Every CUDA-graph mode also gets its ``phases`` (prefill alone, one step alone)."""
+    cfg, model, tok, counts, frame, ids, tmask, state, sv, noise = latency_setup(preset, dev,
+                                                                                dtype)
+    B, Hz = frame.shape[0], cfg.model.horizon
     steps = cfg.train.inference_steps
     res = {"preset": preset, "action_cross_attn": cfg.model.action_cross_attn, "dtype": str(dtype).replace("torch.", ""), "rows": B,
            "video_tokens_per_row": cfg.tokens_per_latent + cfg.model.n_learnable,
@@ -238,8 +248,11 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
                                   "attn_impl": smp.attn_impl}
             samplers[mode] = smp
             if "cudagraph" in mode and dev.type == "cuda":
-                res["modes"][mode]["phases"] = _phases(smp, counts, frame, ids, tmask, state,
-                                                       sv, noise, iters, warmup)
+                try:  # where the call spends its time; a failure here keeps the mode's timing
+                    ph = _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup)
+                except Exception as e:
+                    ph = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+                res["modes"][mode]["phases"] = ph
             if "cudagraph" in mode and med < best_ms:
                 best_mode, best_ms = mode, med
         except Exception as e:  # report, don't hide
