@@ -8,7 +8,9 @@ For each ``--blocks`` spec (``NAME=INT,...`` over ``fused.Blocks``; "" is the de
 and records the median step time, the largest difference to the eager step, and with
 ``--profile`` the kernel-time table of one replay. ``--compiled`` also times the step that the
 ``compilefull+cudagraph`` mode runs (torch.compile of ``UniWAM.action_step``, about a minute to
-compile). GPU only: bf16, random weights, 1 manip + 1 nav row, H = 32.
+compile). ``--prefill compiled`` (and ``autotune``) also times and profiles the static-KV
+prefill as the compiled sampler modes run it (and with inductor's GEMM autotuning). GPU only:
+bf16, random weights, 1 manip + 1 nav row, H = 32.
 """
 
 from __future__ import annotations
@@ -33,8 +35,11 @@ def main(argv=None) -> int:
                    help='fused.Blocks fields, e.g. "bn=32,num_stages=3", plus pdl=1 for '
                         'programmatic dependent launch (repeatable; "" = defaults)')
     p.add_argument("--iters", type=int, default=50)
-    p.add_argument("--profile", action="store_true", help="kernel table of the first spec")
+    p.add_argument("--profile", action="store_true", help="kernel table of each spec's step")
     p.add_argument("--compiled", action="store_true", help="also time the compiled step")
+    p.add_argument("--prefill", action="append", default=[], choices=("compiled", "autotune"),
+                   help="also time and profile the prefill as the compiled sampler modes run it "
+                        "(compiled), or with inductor's GEMM autotuning (autotune); repeatable")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if not torch.cuda.is_available():
@@ -75,13 +80,13 @@ def main(argv=None) -> int:
             diff = max(float((got[s].float() - ref[s].float()).abs().max()) for s in ref)
             return bench._graph_ms(lambda: step(cache, x, sig), a.iters, 5), diff
 
-    for i, (spec, bl, pdl) in enumerate(zip(specs, blocks, pdls, strict=True)):
+    for spec, bl, pdl in zip(specs, blocks, pdls, strict=True):
         row = {"blocks": spec, "resolved": {**bl.__dict__, "pdl": pdl}}
         try:
             step = FusedActionStep(model, bl, pdl=pdl)
             (med, best), diff = timed(step)
             row.update(median_ms=med, min_ms=best, max_abs_diff_vs_eager_step=diff)
-            if a.profile and i == 0:
+            if a.profile:
                 g_step, _ = bench.capture_graph(lambda step=step: step(cache, x, sig))
                 row["profile_one_step"] = bench._profile(g_step.replay, top=16)
         except Exception as e:  # report, don't hide
@@ -96,11 +101,36 @@ def main(argv=None) -> int:
         out["compiled"] = {"median_ms": med, "min_ms": best, "max_abs_diff_vs_eager_step": diff,
                            "setup_s": time.perf_counter() - t0}
         print(json.dumps(out["compiled"]), flush=True)
+    for kind in a.prefill:
+        out.setdefault("prefill", {})[kind] = _prefill(model, counts, lat, ids, tmask, state,
+                                                       sv, model.action_tokens(H), kind, a.iters)
+        print(json.dumps({"prefill": kind, **{k: v for k, v in out["prefill"][kind].items()
+                                               if k != "profile"}}), flush=True)
+        dump()
     eager_med, _ = bench._graph_ms(lambda: model.action_step(cache, x, sig), a.iters, 5)
     out["eager_in_graph_ms"] = eager_med
     dump()
     print(f"wrote {path}")
     return 0
+
+
+def _prefill(model, counts, lat, ids, tmask, state, sv, reserve, kind, iters):
+    """The static-KV prefill compiled as one graph (with PDL, as the sampler's compiled CUDA-graph
+    modes run it; ``autotune``: plus inductor's GEMM autotuning), replayed in a CUDA graph:
+    median ms, compile seconds and the kernel table of one replay."""
+    opts = {"triton.enable_pdl": True}
+    if kind == "autotune":
+        opts.update(max_autotune_gemm=True, max_autotune_gemm_backends="ATEN,TRITON")
+    t0 = time.perf_counter()
+    try:
+        fn = torch.compile(model.prefill, dynamic=False, options=opts)
+        call = lambda: fn(counts, lat, ids, tmask, state, sv, reserve=reserve)  # noqa: E731
+        med, best = bench._graph_ms(call, iters, 3)
+        g, _ = bench.capture_graph(call)
+        return {"median_ms": med, "min_ms": best, "setup_s": time.perf_counter() - t0,
+                "profile": bench._profile(g.replay, top=24)}
+    except Exception as e:  # report, don't hide
+        return {"error": f"{type(e).__name__}: {str(e)[:300]}"}
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ Tests run these kernels on CPU through Triton's interpreter (``TRITON_INTERPRET=
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, fields
 
 import torch
@@ -64,6 +65,8 @@ class Blocks:
     num_warps: int = 4
     num_stages: int = 4
     atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
+    split_all: int = 0  # 1: the QKV and up-projection GEMMs split K as well (deterministic sum)
+    prefetch: int = 0  # L2 prefetch of the next GEMM's weights: 0 off, 1 by line, 2 bulk (sm90)
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -83,8 +86,10 @@ class Blocks:
             v = getattr(self, name)
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        if self.atomic not in (0, 1):
-            raise ValueError(f"Blocks.atomic must be 0 or 1, got {self.atomic}")
+        for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2))):
+            if getattr(self, name) not in valid:
+                raise ValueError(f"Blocks.{name} must be one of {valid}, got "
+                                 f"{getattr(self, name)}")
         if self.target_ctas < 1 or self.num_warps < 1 or self.num_stages < 1:
             raise ValueError(f"Blocks counts must be >= 1, got {self}")
 
@@ -96,20 +101,78 @@ def _pow2(n: int, lo: int = 16) -> int:
 if triton is not None:
 
     @triton.jit
-    def _pdl_enter(PDL: tl.constexpr):
-        """Programmatic dependent launch: wait for the kernel before this one to finish (its
-        writes visible), then let the next kernel launch while this one runs."""
+    def _prefetch_l2(pf_ptr, pf_bytes, PREFETCH: tl.constexpr):
+        """Start pulling this program's share of the ``pf_bytes`` bytes at ``pf_ptr`` (the next
+        GEMM's weights) into L2; nothing waits for it. The step is latency-bound with HBM mostly
+        idle, so the next kernel's weight reads become L2 hits at no cost to this one.
+        PREFETCH 1: one ``prefetch.global.L2`` per 128-byte line; 2: ``cp.async.bulk.prefetch``
+        of 4 KiB pieces (sm90). Inline PTX: not for the CPU interpreter."""
+        if PREFETCH == 1:
+            _prefetch_share(pf_ptr, pf_bytes, 128, 128, False)
+        elif PREFETCH == 2:
+            _prefetch_share(pf_ptr, pf_bytes, 32, 4096, True)
+
+    @triton.jit
+    def _prefetch_share(pf_ptr, pf_bytes, LANES: tl.constexpr, PIECE: tl.constexpr,
+                        BULK: tl.constexpr):
+        """This program's contiguous share of the bytes, LANES pieces of PIECE bytes at a time."""
+        n0 = tl.num_programs(0)
+        n1 = tl.num_programs(1)
+        pid = tl.program_id(0) + n0 * (tl.program_id(1) + n1 * tl.program_id(2))
+        nprog = n0 * n1 * tl.num_programs(2)
+        share = tl.cdiv(tl.cdiv(pf_bytes, nprog), LANES * PIECE) * (LANES * PIECE)
+        lo = pid * share
+        base = pf_ptr.to(tl.pointer_type(tl.int8))
+        for off in range(lo, tl.minimum(lo + share, pf_bytes), LANES * PIECE):
+            offs = off + tl.arange(0, LANES) * PIECE
+            live = offs < pf_bytes
+            at = base + tl.where(live, offs, 0)
+            if BULK:  # sizes: multiples of 16 bytes (pf_bytes is, see _Prefetches.args)
+                size = tl.where(live, tl.minimum(pf_bytes - offs, PIECE), 16)
+                tl.inline_asm_elementwise(
+                    "cp.async.bulk.prefetch.L2.global [$1], $2;\n\tmov.u32 $0, 0;", "=r,l,r",
+                    [at, size], dtype=tl.int32, is_pure=False, pack=1)
+            else:
+                tl.inline_asm_elementwise("prefetch.global.L2 [$1];\n\tmov.u32 $0, 0;", "=r,l",
+                                          [at], dtype=tl.int32, is_pure=False, pack=1)
+
+    @triton.jit
+    def _enter(pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
+        """Every kernel's start: prefetch the next GEMM's weights (independent of the kernel
+        before, so before the wait); with programmatic dependent launch, wait for the kernel
+        before this one to finish (its writes visible), then let the next one launch."""
+        _prefetch_l2(pf_ptr, pf_bytes, PREFETCH)
         if PDL:
             tl.extra.cuda.gdc_wait()
             tl.extra.cuda.gdc_launch_dependents()
 
     @triton.jit
+    def _split_sum(acc, ws_ptr, lock_ptr, tile, pid_s, offs_m, offs_n, M, N,
+                   SPLIT: tl.constexpr):
+        """Deterministic split-K: store this split's fp32 partial of the (M, N) product in
+        ws[pid_s]; the split that arrives last at ``tile``'s counter gets the sum of all
+        partials in split order (others: zeros) and resets the counter for the next replay.
+        -> (sum, is_last)."""
+        ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
+        part = ws_ptr + offs_m[:, None] * N + offs_n[None, :]
+        tl.store(part + pid_s * M * N, acc, mask=ok)
+        tl.debug_barrier()  # every thread's partial is written before the release below
+        last = tl.atomic_add(lock_ptr + tile, 1, sem="acq_rel") == SPLIT - 1
+        tot = tl.zeros_like(acc)
+        if last:
+            for s in tl.static_range(SPLIT):  # split order: deterministic sums
+                tot += tl.load(part + s * M * N, mask=ok, other=0.0, cache_modifier=".cg")
+            tl.atomic_xchg(lock_ptr + tile, 0)
+        return tot, last
+
+    @triton.jit
     def _ln_mod_kernel(x_ptr, stride_xm, mod_ptr, stride_modm, modp_ptr, lnw_ptr, lnb_ptr,
                        out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
-                       AFFINE: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr = False):
+                       AFFINE: tl.constexpr, BK: tl.constexpr, pf_ptr, pf_bytes,
+                       PREFETCH: tl.constexpr, PDL: tl.constexpr):
         """Row m: out = LayerNorm(x)[* w + b][* (1 + scale) + shift], in out's dtype; the adaLN
         shift / scale are the token's time modulation (M, 6, K) plus the layer's own (6, K)."""
-        _pdl_enter(PDL)
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         m = tl.program_id(0)
         k = tl.arange(0, BK)
         kk = k < K
@@ -144,38 +207,67 @@ if triton is not None:
         return acc
 
     @triton.jit
-    def _matmul_kernel(a_ptr, stride_am, w_ptr, b_ptr, out_ptr, stride_om, M, N, K,
-                       GELU: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
-                       BK: tl.constexpr, PDL: tl.constexpr = False):
-        """out (M, N) = [GELU](a @ W^T + b)."""
-        _pdl_enter(PDL)
-        offs_n = tl.program_id(0) * BN + tl.arange(0, BN)
-        offs_m = tl.program_id(1) * BM + tl.arange(0, BM)
+    def _matmul_kernel(a_ptr, stride_am, w_ptr, b_ptr, out_ptr, stride_om, ws_ptr, lock_ptr, M,
+                       N, K, k_split, GELU: tl.constexpr, SPLIT: tl.constexpr,
+                       BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr, pf_ptr, pf_bytes,
+                       PREFETCH: tl.constexpr, PDL: tl.constexpr):
+        """out (M, N) = [GELU](a @ W^T + b); split-K over axis 2 (deterministic sum)."""
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+        pid_n = tl.program_id(0)
+        pid_m = tl.program_id(1)
+        offs_n = pid_n * BN + tl.arange(0, BN)
+        offs_m = pid_m * BM + tl.arange(0, BM)
         n_ok = offs_n < N
-        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, 0, K, BM, BN, BK)
-        acc += tl.load(b_ptr + offs_n, mask=n_ok, other=0.0).to(tl.float32)[None, :]
-        if GELU:  # tanh approximation, written with exp (portable to the interpreter)
-            u = 0.7978845608028654 * (acc + 0.044715 * acc * acc * acc)
-            acc = 0.5 * acc * (2.0 - 2.0 / (tl.exp(2.0 * u) + 1.0))
-        tl.store(out_ptr + offs_m[:, None] * stride_om + offs_n[None, :],
-                 acc.to(out_ptr.dtype.element_ty), mask=(offs_m[:, None] < M) & n_ok[None, :])
+        k_lo = tl.program_id(2) * k_split
+        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, k_lo,
+                        k_lo + k_split, BM, BN, BK)
+        last = True
+        if SPLIT > 1:
+            acc, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
+                                   tl.program_id(2), offs_m, offs_n, M, N, SPLIT)
+        if last:
+            acc += tl.load(b_ptr + offs_n, mask=n_ok, other=0.0).to(tl.float32)[None, :]
+            if GELU:  # tanh approximation, written with exp (portable to the interpreter)
+                u = 0.7978845608028654 * (acc + 0.044715 * acc * acc * acc)
+                acc = 0.5 * acc * (2.0 - 2.0 / (tl.exp(2.0 * u) + 1.0))
+            tl.store(out_ptr + offs_m[:, None] * stride_om + offs_n[None, :],
+                     acc.to(out_ptr.dtype.element_ty),
+                     mask=(offs_m[:, None] < M) & n_ok[None, :])
 
     @triton.jit
     def _qkv_kernel(a_ptr, stride_am, w_ptr, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr,
-                    skb, skh, skn, v_ptr, svb, svh, svn, kv_at, M, K, Na, heads, qk_eps,
-                    QK_NORM: tl.constexpr, HD: tl.constexpr, BM: tl.constexpr,
-                    BN: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr = False):
-        """QKV projection. Program (t, m-tile): head t % heads of q, k or v (t // heads), with
-        bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j] for
-        row m = b * Na + j."""
-        _pdl_enter(PDL)
+                    skb, skh, skn, v_ptr, svb, svh, svn, ws_ptr, lock_ptr, kv_at, M, K, k_split,
+                    Na, heads, qk_eps, QK_NORM: tl.constexpr, HD: tl.constexpr,
+                    SPLIT: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
+                    pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
+        """QKV projection. Program (t, m-tile, split): head t % heads of q, k or v (t // heads),
+        with bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j]
+        for row m = b * Na + j. Split-K over axis 2 (deterministic sum)."""
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         t = tl.program_id(0)
-        offs_m = tl.program_id(1) * BM + tl.arange(0, BM)
+        pid_m = tl.program_id(1)
+        offs_m = pid_m * BM + tl.arange(0, BM)
         d = tl.arange(0, BN)
         dd = d < HD
         col = t * HD + d
-        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, col, dd, M, K, 0, K, BM, BN, BK)
-        acc += tl.load(b_ptr + col, mask=dd, other=0.0).to(tl.float32)[None, :]
+        k_lo = tl.program_id(2) * k_split
+        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, col, dd, M, K, k_lo, k_lo + k_split,
+                        BM, BN, BK)
+        last = True
+        if SPLIT > 1:
+            acc, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + t,
+                                   tl.program_id(2), offs_m, col, M, 3 * heads * HD, SPLIT)
+        if last:
+            _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn,
+                          v_ptr, svb, svh, svn, kv_at, M, Na, heads, qk_eps, t, offs_m, d,
+                          QK_NORM, HD)
+
+    @triton.jit
+    def _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn,
+                      v_ptr, svb, svh, svn, kv_at, M, Na, heads, qk_eps, t, offs_m, d,
+                      QK_NORM: tl.constexpr, HD: tl.constexpr):
+        dd = d < HD
+        acc += tl.load(b_ptr + t * HD + d, mask=dd, other=0.0).to(tl.float32)[None, :]
         which = t // heads  # 0 q, 1 k, 2 v
         hh = t % heads
         b = offs_m // Na
@@ -228,11 +320,11 @@ if triton is not None:
                                 stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K, k_split,
                                 G: tl.constexpr, SPLIT: tl.constexpr, ATOMIC: tl.constexpr,
                                 BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
-                                PDL: tl.constexpr = False):
+                                pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
         """x (M, N) fp32 += [gate *] (a @ W^T + b), a (M, K), W (N, K); split-K over axis 2.
         ATOMIC: each split adds its gated part into x with fp32 atomics (no partials, no
         reduction, but the order of the adds, so the last bits, vary from run to run)."""
-        _pdl_enter(PDL)
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         pid_s = tl.program_id(2)
@@ -251,29 +343,22 @@ if triton is not None:
             tl.atomic_add(x_ptr + offs_m[:, None] * stride_xm + offs_n[None, :], acc, mask=ok,
                           sem="relaxed")
         else:
-            ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
-            part = ws_ptr + offs_m[:, None] * N + offs_n[None, :]
-            tl.store(part + pid_s * M * N, acc, mask=ok)
-            tl.debug_barrier()  # every thread's partial is written before the release below
-            tile = pid_m * tl.num_programs(0) + pid_n
-            if tl.atomic_add(lock_ptr + tile, 1, sem="acq_rel") == SPLIT - 1:
-                tot = tl.zeros([BM, BN], dtype=tl.float32)
-                for s in tl.static_range(SPLIT):  # split order: deterministic sums
-                    tot += tl.load(part + s * M * N, mask=ok, other=0.0, cache_modifier=".cg")
+            tot, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
+                                   pid_s, offs_m, offs_n, M, N, SPLIT)
+            if last:
                 _residual_epilogue(tot, offs_m, offs_n, b_ptr, x_ptr, stride_xm, mod_ptr,
                                    stride_modm, modp_ptr, M, N, G)
-                tl.atomic_xchg(lock_ptr + tile, 0)
 
     @triton.jit
     def _attention_kernel(q_ptr, sqb, sqh, sqn, k_ptr, skb, skh, skn, v_ptr, svb, svh, svn,
                           o_ptr, stride_om, km_ptr, skm, Nq, Nk, n_free, heads, scale,
                           CAUSAL: tl.constexpr, KMASK: tl.constexpr, HD: tl.constexpr,
                           BQ: tl.constexpr, BD: tl.constexpr, BKV: tl.constexpr,
-                          PDL: tl.constexpr = False):
+                          pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
         """Program (b * heads + head): softmax(q k^T * scale) v over the Nk keys of row b.
         Keys < n_free are always readable; with CAUSAL, key n_free + i is read by queries >= i;
         with KMASK, key i of row b only where km[b, i] != 0. Out -> o[b * Nq + i, head * HD]."""
-        _pdl_enter(PDL)
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         pid = tl.program_id(0)
         b = pid // heads
         hh = pid % heads
@@ -314,17 +399,47 @@ if triton is not None:
 
 
 class _Workspace:
-    """Buffers of one (rows M, device) shape, kept across calls (fixed addresses for graphs)."""
+    """Buffers of one (rows M, device) shape, kept across calls (fixed addresses for graphs).
+    ``ws_floats``: fp32 split-K partials per row (the largest splits x N of the step's GEMMs);
+    ``tiles``: split-K counters (the most output tiles of one split GEMM)."""
 
-    def __init__(self, M: int, m, dtype: torch.dtype, dev: torch.device, max_split: int,
-                 max_tiles: int):
+    def __init__(self, M: int, m, dtype: torch.dtype, dev: torch.device, ws_floats: int,
+                 tiles: int):
         A = m.heads * m.head_dim
         self.h = torch.empty(M, m.action_dim, dtype=dtype, device=dev)  # LayerNorm outputs
         self.q = torch.empty(M, A, dtype=dtype, device=dev)
         self.o = torch.empty(M, A, dtype=dtype, device=dev)
         self.f = torch.empty(M, m.action_ffn, dtype=dtype, device=dev)
-        self.ws = torch.empty(max_split, M, m.action_dim, dtype=torch.float32, device=dev)
-        self.locks = torch.zeros(max_tiles, dtype=torch.int32, device=dev)  # kernels re-zero
+        self.ws = torch.empty(M * ws_floats, dtype=torch.float32, device=dev)
+        self.locks = torch.zeros(tiles, dtype=torch.int32, device=dev)  # kernels re-zero
+
+
+@dataclass(frozen=True)
+class _Launch:
+    """One GEMM's launch shape: output tiles along N and M, K splits, K per split."""
+
+    n_tiles: int
+    m_tiles: int
+    split: int
+    k_split: int
+
+
+class _Prefetches:
+    """The step's GEMM weights in launch order: each kernel prefetches the next GEMM's."""
+
+    def __init__(self, weights: list, on: int):
+        self.weights, self.on, self.i = weights, on, 0
+
+    def args(self, gemm: bool) -> dict:
+        """Kernel arguments; ``gemm``: this kernel runs the current GEMM (then the next is
+        the one after it)."""
+        self.i += int(gemm)
+        w = self.weights[self.i] if self.on and self.i < len(self.weights) else None
+        if w is None:
+            return {"pf_ptr": self.weights[0], "pf_bytes": 0, "PREFETCH": 0}
+        # cp.async.bulk sizes are multiples of 16 bytes
+        return {"pf_ptr": w, "pf_bytes": w.numel() * w.element_size() // 16 * 16,
+                "PREFETCH": self.on}
 
 
 class FusedActionStep:
@@ -345,79 +460,108 @@ class FusedActionStep:
                              f"not contiguous: {bad[:4]}")
         self.model = model
         self.blocks = blocks or Blocks()
+        dev = next(model.parameters()).device
+        if self.blocks.prefetch and (dev.type != "cuda" or os.environ.get("TRITON_INTERPRET")
+                                     == "1"):
+            raise ValueError(f"Blocks.prefetch={self.blocks.prefetch} runs inline PTX: it needs "
+                             f"a CUDA GPU, not {dev} or Triton's interpreter; use prefetch=0")
+        if self.blocks.prefetch == 2 and torch.cuda.get_device_capability(dev)[0] < 9:
+            raise ValueError("Blocks.prefetch=2 (cp.async.bulk) needs compute capability >= 9.0;"
+                             " use prefetch=1")
         self.m = model.cfg.model
         self.pdl = bool(pdl)
         # programmatic dependent launch (sm90+): each kernel launches while the one before drains
-        self._launch = {"PDL": True, "launch_pdl": True} if self.pdl else {}
+        self._launch = {"PDL": self.pdl, **({"launch_pdl": True} if self.pdl else {})}
         self._ws: dict = {}
+        self._plans: dict = {}
 
     # --- launch shapes ----------------------------------------------------------------------
     def _bm(self, M: int) -> int:
         return min(self.blocks.bm, _pow2(M))
 
-    def _split(self, M: int, N: int, K: int) -> tuple[int, int]:
-        """-> (splits, K per split) of a split-K residual GEMM."""
+    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool, rounded: bool) -> _Launch:
+        """Tiles of (M, N) and K splits: split until tiles x splits reaches about
+        ``target_ctas`` (residual GEMMs: at most that many, ``rounded``: the nearest)."""
         bl = self.blocks
-        tiles = triton.cdiv(N, bl.bn) * triton.cdiv(M, self._bm(M))
-        split = max(1, min(bl.target_ctas // tiles, triton.cdiv(K, bl.bk)))
+        tiles = triton.cdiv(N, bn) * triton.cdiv(M, self._bm(M))
+        want = round(bl.target_ctas / tiles) if rounded else bl.target_ctas // tiles
+        split = max(1, min(want, triton.cdiv(K, bl.bk))) if split_k else 1
         k_split = triton.cdiv(triton.cdiv(K, split), bl.bk) * bl.bk
-        return triton.cdiv(K, k_split), k_split
+        return _Launch(triton.cdiv(N, bn), triton.cdiv(M, self._bm(M)),
+                       triton.cdiv(K, k_split), k_split)
+
+    def _plan(self, M: int) -> dict[str, _Launch]:
+        """Launch shape of each GEMM of a layer at M token rows."""
+        if M not in self._plans:
+            m, bl = self.m, self.blocks
+            A, D, F = m.heads * m.head_dim, m.action_dim, m.action_ffn
+            up = bool(bl.split_all)
+            self._plans[M] = {
+                "qkv": self._shape(M, 3 * A, D, _pow2(m.head_dim), up, True),
+                "cq": self._shape(M, A, D, bl.bn, up, True),
+                "up": self._shape(M, F, D, bl.bn, up, True),
+                "o": self._shape(M, D, A, bl.bn, True, False),
+                "co": self._shape(M, D, A, bl.bn, True, False),
+                "down": self._shape(M, D, F, bl.bn, True, False),
+            }
+        return self._plans[M]
 
     def _workspace(self, M: int, dtype: torch.dtype, dev: torch.device) -> _Workspace:
         key = (M, dtype, str(dev))
         if key not in self._ws:
-            m, bl = self.m, self.blocks
-            splits = [self._split(M, m.action_dim, K)[0] for K in (m.attn_dim, m.action_ffn)]
-            tiles = triton.cdiv(m.action_dim, bl.bn) * triton.cdiv(M, self._bm(M))
-            self._ws[key] = _Workspace(M, m, dtype, dev, max(splits), tiles)
+            m = self.m
+            A, D, F = m.heads * m.head_dim, m.action_dim, m.action_ffn
+            N = {"qkv": 3 * A, "cq": A, "up": F, "o": D, "co": D, "down": D}
+            split = {k: s for k, s in self._plan(M).items() if s.split > 1}
+            floats = max([s.split * N[k] for k, s in split.items()], default=1)
+            tiles = max([s.n_tiles * s.m_tiles for s in split.values()], default=1)
+            self._ws[key] = _Workspace(M, m, dtype, dev, floats, tiles)
         return self._ws[key]
 
     # --- kernels ------------------------------------------------------------------------------
-    def _ln(self, x, mod, modp, ln, out, sh, sc):
+    def _ln(self, x, mod, modp, ln, out, sh, sc, pf):
         """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]."""
         M, K = x.shape
         w = getattr(ln, "weight", None)
         _ln_mod_kernel[(M,)](
             x, x.stride(0), mod, mod.stride(0), modp, x if w is None else w,
             x if w is None else ln.bias, out, out.stride(0), K, ln.eps, SH=sh, SC=sc,
-            AFFINE=w is not None, BK=_pow2(K), num_warps=4, **self._launch)
+            AFFINE=w is not None, BK=_pow2(K), num_warps=4, **pf.args(False), **self._launch)
 
-    def _matmul(self, a, lin, out, gelu):
+    def _matmul(self, a, lin, out, gelu, ws, shape: _Launch, pf):
         M, K = a.shape
         N = lin.weight.shape[0]
-        bl, BM = self.blocks, self._bm(M)
-        grid = (triton.cdiv(N, bl.bn), triton.cdiv(M, BM))
-        _matmul_kernel[grid](a, a.stride(0), lin.weight, lin.bias, out, out.stride(0), M, N, K,
-                             GELU=gelu, BM=BM, BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-                             num_stages=bl.num_stages, **self._launch)
+        bl, s = self.blocks, shape
+        _matmul_kernel[(s.n_tiles, s.m_tiles, s.split)](
+            a, a.stride(0), lin.weight, lin.bias, out, out.stride(0), ws.ws, ws.locks, M, N, K,
+            s.k_split, GELU=gelu, SPLIT=s.split, BM=self._bm(M), BN=bl.bn, BK=bl.bk,
+            num_warps=bl.num_warps, num_stages=bl.num_stages, **pf.args(True), **self._launch)
 
-    def _residual(self, a, lin, x, mod, modp, ws, gate):
+    def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch, pf):
         """x += [gate column ``gate`` of mod + modp] * lin(a); ``gate`` -1: no gate."""
         M, K = a.shape
         N = lin.weight.shape[0]
-        split, k_split = self._split(M, N, K)
-        BM, bl = self._bm(M), self.blocks
-        grid = (triton.cdiv(N, bl.bn), triton.cdiv(M, BM), split)
-        _matmul_residual_kernel[grid](
+        bl, s = self.blocks, shape
+        _matmul_residual_kernel[(s.n_tiles, s.m_tiles, s.split)](
             a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), mod, mod.stride(0), modp,
-            ws.ws, ws.locks, M, N, K, k_split, G=gate, SPLIT=split, ATOMIC=bool(bl.atomic),
-            BM=BM, BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps, num_stages=bl.num_stages,
-            **self._launch)
+            ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bool(bl.atomic),
+            BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
+            num_stages=bl.num_stages, **pf.args(True), **self._launch)
 
-    def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na):
-        m, bl = self.m, self.blocks
+    def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch, pf):
+        m, bl, s = self.m, self.blocks, shape
         M, K = a.shape
-        BM = self._bm(M)
         qn = ex.q_norm.weight if m.qk_norm else a  # unused without qk_norm
         kn = ex.k_norm.weight if m.qk_norm else a
-        _qkv_kernel[(3 * m.heads, triton.cdiv(M, BM))](
+        _qkv_kernel[(s.n_tiles, s.m_tiles, s.split)](
             a, a.stride(0), ex.qkv.weight, ex.qkv.bias, qn, kn, ws.q, ws.q.stride(0), kc,
             kc.stride(0), kc.stride(1), kc.stride(2), vc, vc.stride(0), vc.stride(1),
-            vc.stride(2), n_ctx, M, K, Na, m.heads, ex.q_norm.eps if m.qk_norm else 0.0,
-            QK_NORM=m.qk_norm, HD=m.head_dim, BM=BM, BN=_pow2(m.head_dim), BK=bl.bk,
-            num_warps=bl.num_warps, num_stages=bl.num_stages, **self._launch)
+            vc.stride(2), ws.ws, ws.locks, n_ctx, M, K, s.k_split, Na, m.heads,
+            ex.q_norm.eps if m.qk_norm else 0.0, QK_NORM=m.qk_norm, HD=m.head_dim,
+            SPLIT=s.split, BM=self._bm(M), BN=_pow2(m.head_dim), BK=bl.bk,
+            num_warps=bl.num_warps, num_stages=bl.num_stages, **pf.args(True), **self._launch)
 
-    def _attention(self, q, k, v, out, B, Nq, Nk, n_free, causal, kmask):
+    def _attention(self, q, k, v, out, B, Nq, Nk, n_free, causal, kmask, pf):
         m, bl = self.m, self.blocks
         hd = m.head_dim
         A = m.heads * hd
@@ -428,7 +572,7 @@ class FusedActionStep:
             kmask.stride(0) if kmask is not None else 0, Nq, Nk, n_free, m.heads,
             1.0 / math.sqrt(hd), CAUSAL=causal, KMASK=kmask is not None, HD=hd,
             BQ=_pow2(Nq), BD=_pow2(hd), BKV=min(bl.bkv, _pow2(Nk)), num_warps=bl.num_warps,
-            num_stages=2, **self._launch)
+            num_stages=2, **pf.args(False), **self._launch)
 
     # --- the step ------------------------------------------------------------------------------
     @torch.no_grad()
@@ -450,22 +594,30 @@ class FusedActionStep:
         mod = mod_a.reshape(M, 6 * D).contiguous()  # columns: c * D + channel
         x = xa.reshape(M, D).to(torch.float32, copy=True)  # (M, D) fp32 residual stream
         ws = self._workspace(M, xa.dtype, xa.device)
+        plan = self._plan(M)
         kmask = cache.ctx_mask.reshape(B, -1).to(torch.int8) if cache.ck[0] is not None else None
+        pf = _Prefetches([lin.weight for layer in model.layers for lin in _gemms(layer.action)],
+                         self.blocks.prefetch)
         for i, layer in enumerate(model.layers):
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
-            self._ln(x, mod, p, ex.norm1, ws.h, 0, 1)
-            self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na)
+            self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, pf)
+            self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"], pf)
             self._attention(ws.q, kc, vc, ws.o, B, Na, n_ctx + Na, n_ctx,
-                            self.m.causal_actions, None)
-            self._residual(ws.o, ex.o, x, mod, p, ws, gate=2)
+                            self.m.causal_actions, None, pf)
+            self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"], pf)
             if ex.cross:
-                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1)
-                self._matmul(ws.h, ex.cq, ws.q, gelu=False)
+                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, pf)
+                self._matmul(ws.h, ex.cq, ws.q, False, ws, plan["cq"], pf)
                 ck, cv = cache.ck[i], cache.cv[i]
-                self._attention(ws.q, ck, cv, ws.o, B, Na, ck.shape[2], 0, False, kmask)
-                self._residual(ws.o, ex.co, x, mod, p, ws, gate=-1)
-            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4)
-            self._matmul(ws.h, ex.ffn[0], ws.f, gelu=True)
-            self._residual(ws.f, ex.ffn[2], x, mod, p, ws, gate=5)
+                self._attention(ws.q, ck, cv, ws.o, B, Na, ck.shape[2], 0, False, kmask, pf)
+                self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"], pf)
+            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, pf)
+            self._matmul(ws.h, ex.ffn[0], ws.f, True, ws, plan["up"], pf)
+            self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"], pf)
         return model._decode_actions(x.view(B, Na, D).to(xa.dtype), emb_a, counts)
+
+
+def _gemms(ex) -> list:
+    """An action expert's linear layers in the order the fused step runs them."""
+    return [ex.qkv, ex.o, *((ex.cq, ex.co) if ex.cross else ()), ex.ffn[0], ex.ffn[2]]

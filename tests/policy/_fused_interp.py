@@ -105,6 +105,12 @@ def check_errors() -> None:
         assert "bk" in str(e) and "48" in str(e), e
     else:
         raise AssertionError("Blocks(bk=48) was accepted")
+    try:
+        FusedActionStep(m, Blocks(prefetch=1))
+    except ValueError as e:
+        assert "prefetch" in str(e) and "interpreter" in str(e), e
+    else:
+        raise AssertionError("an L2 prefetch (inline PTX) was accepted on the interpreter")
 
 
 CASES = {
@@ -113,6 +119,8 @@ CASES = {
     # 24 token rows in two 16-row tiles, key blocks of 16: partial tiles everywhere
     "row_tiles": lambda: check_step(None, Blocks(bm=16, bn=16, bk=32, bkv=16)),
     "atomic": lambda: check_step(None, Blocks(atomic=1), repeatable=False),
+    # every GEMM split-K (QKV, cross-q and FFN-up too), small K pieces: several splits each
+    "split_all": lambda: check_step(None, Blocks(split_all=1, bk=16, bn=16)),
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
     "euler": check_euler,

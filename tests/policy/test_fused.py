@@ -30,7 +30,8 @@ def test_fused_step_matches_the_model():
     several tiles, fp32-atomic
     split-K, a layer without cross-attention / causal mask / qk-norm, a 3-step Euler loop with a
     committed prefix, and the errors for what the kernels do not support."""
-    cases = ("default", "one_split", "row_tiles", "atomic", "plain", "euler", "errors")
+    cases = ("default", "one_split", "row_tiles", "atomic", "split_all", "plain", "euler",
+             "errors")
     r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.split() == [w for c in cases for w in ("ok", c)], r.stdout
