@@ -67,6 +67,7 @@ class Blocks:
     atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
     split_all: int = 0  # 1: the QKV and up-projection GEMMs split K as well (deterministic sum)
     prefetch: int = 0  # L2 prefetch of the next GEMM's weights: 0 off, 1 by line, 2 bulk (sm90)
+    fuse_attn: int = 0  # 1: attention in the QKV / cross-q GEMM's tail (all rows in one tile)
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -86,7 +87,8 @@ class Blocks:
             v = getattr(self, name)
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2))):
+        for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2)),
+                            ("fuse_attn", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
                                  f"{getattr(self, name)}")
@@ -208,10 +210,16 @@ if triton is not None:
 
     @triton.jit
     def _matmul_kernel(a_ptr, stride_am, w_ptr, b_ptr, out_ptr, stride_om, ws_ptr, lock_ptr, M,
-                       N, K, k_split, GELU: tl.constexpr, SPLIT: tl.constexpr,
+                       N, K, k_split, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, hlock_ptr,
+                       n_rows, Nq, Nk, heads, scale, GELU: tl.constexpr, SPLIT: tl.constexpr,
                        BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr, pf_ptr, pf_bytes,
-                       PREFETCH: tl.constexpr, PDL: tl.constexpr):
-        """out (M, N) = [GELU](a @ W^T + b); split-K over axis 2 (deterministic sum)."""
+                       PREFETCH: tl.constexpr, PDL: tl.constexpr, ATTN: tl.constexpr = False,
+                       KMASK: tl.constexpr = False, HPT: tl.constexpr = 1,
+                       TPH: tl.constexpr = 1, HD: tl.constexpr = 16, BQ: tl.constexpr = 16,
+                       BD: tl.constexpr = 16, BKV: tl.constexpr = 16):
+        """out (M, N) = [GELU](a @ W^T + b); split-K over axis 2 (deterministic sum). ATTN: out
+        is the cross-attention's q (N = heads * HD), and the last tile of each head runs that
+        head's attention over k / v into o (:func:`_attend_when_done`)."""
         _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
@@ -233,16 +241,25 @@ if triton is not None:
             tl.store(out_ptr + offs_m[:, None] * stride_om + offs_n[None, :],
                      acc.to(out_ptr.dtype.element_ty),
                      mask=(offs_m[:, None] < M) & n_ok[None, :])
+            if ATTN:  # HPT heads per tile (BN >= HD), or TPH tiles per head (BN < HD)
+                for j in tl.static_range(HPT):
+                    _attend_when_done(hlock_ptr, pid_n * BN // HD + j, TPH, out_ptr, k_ptr,
+                                      v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, n_rows, Nq, Nk,
+                                      0, heads, scale, False, KMASK, HD, BQ, BD, BKV)
 
     @triton.jit
     def _qkv_kernel(a_ptr, stride_am, w_ptr, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr,
                     skb, skh, skn, v_ptr, svb, svh, svn, ws_ptr, lock_ptr, kv_at, M, K, k_split,
-                    Na, heads, qk_eps, QK_NORM: tl.constexpr, HD: tl.constexpr,
-                    SPLIT: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
-                    pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
+                    Na, heads, qk_eps, o_ptr, hlock_ptr, scale, QK_NORM: tl.constexpr,
+                    HD: tl.constexpr, SPLIT: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
+                    BK: tl.constexpr, pf_ptr, pf_bytes, PREFETCH: tl.constexpr,
+                    PDL: tl.constexpr, ATTN: tl.constexpr = False, CAUSAL: tl.constexpr = False,
+                    BQ: tl.constexpr = 16, BKV: tl.constexpr = 16):
         """QKV projection. Program (t, m-tile, split): head t % heads of q, k or v (t // heads),
         with bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j]
-        for row m = b * Na + j. Split-K over axis 2 (deterministic sum)."""
+        for row m = b * Na + j. Split-K over axis 2 (deterministic sum). ATTN: the last of a
+        head's three tiles runs its self-attention over the cache into o (all M rows in one row
+        tile; k / v caches with equal strides)."""
         _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         t = tl.program_id(0)
         pid_m = tl.program_id(1)
@@ -261,6 +278,10 @@ if triton is not None:
             _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn,
                           v_ptr, svb, svh, svn, kv_at, M, Na, heads, qk_eps, t, offs_m, d,
                           QK_NORM, HD)
+            if ATTN:
+                _attend_when_done(hlock_ptr, t % heads, 3, q_ptr, k_ptr, v_ptr, skb, skh, skn,
+                                  o_ptr, q_ptr, 0, M // Na, Na, kv_at + Na, kv_at, heads, scale,
+                                  CAUSAL, False, HD, BQ, BN, BKV)
 
     @triton.jit
     def _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn,
@@ -350,31 +371,29 @@ if triton is not None:
                                    stride_modm, modp_ptr, M, N, G)
 
     @triton.jit
-    def _attention_kernel(q_ptr, sqb, sqh, sqn, k_ptr, skb, skh, skn, v_ptr, svb, svh, svn,
-                          o_ptr, stride_om, km_ptr, skm, Nq, Nk, n_free, heads, scale,
-                          CAUSAL: tl.constexpr, KMASK: tl.constexpr, HD: tl.constexpr,
-                          BQ: tl.constexpr, BD: tl.constexpr, BKV: tl.constexpr,
-                          pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
-        """Program (b * heads + head): softmax(q k^T * scale) v over the Nk keys of row b.
+    def _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, b, hh, Nq, Nk, n_free,
+                heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr, HD: tl.constexpr,
+                BQ: tl.constexpr, BD: tl.constexpr, BKV: tl.constexpr):
+        """Head hh of batch row b: softmax(q k^T * scale) v over the row's Nk keys. q and out are
+        (B * Nq, heads * HD) row-major; k / v (B, heads, Nk, HD) with strides skb, skh, skn.
         Keys < n_free are always readable; with CAUSAL, key n_free + i is read by queries >= i;
-        with KMASK, key i of row b only where km[b, i] != 0. Out -> o[b * Nq + i, head * HD]."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
-        pid = tl.program_id(0)
-        b = pid // heads
-        hh = pid % heads
+        with KMASK, key i only where km[b, i] != 0. Loads bypass L1 (``.cg``): q and the new
+        keys may have been written by other programs of the same kernel."""
+        A = heads * HD
         offs_q = tl.arange(0, BQ)
         d = tl.arange(0, BD)
         qk = (offs_q[:, None] < Nq) & (d[None, :] < HD)
-        q = tl.load(q_ptr + b * sqb + hh * sqh + offs_q[:, None] * sqn + d[None, :], mask=qk,
-                    other=0.0)
+        q = tl.load(q_ptr + (b * Nq + offs_q)[:, None] * A + hh * HD + d[None, :], mask=qk,
+                    other=0.0, cache_modifier=".cg")
         m_i = tl.full([BQ], float("-inf"), dtype=tl.float32)
         l_i = tl.zeros([BQ], dtype=tl.float32)
         acc = tl.zeros([BQ, BD], dtype=tl.float32)
+        head = b * skb + hh * skh
         for k0 in range(0, Nk, BKV):
             offs_k = k0 + tl.arange(0, BKV)
             kv = (offs_k[:, None] < Nk) & (d[None, :] < HD)
-            kt = tl.load(k_ptr + b * skb + hh * skh + offs_k[:, None] * skn + d[None, :],
-                         mask=kv, other=0.0)  # (BKV, BD)
+            at = head + offs_k[:, None] * skn + d[None, :]
+            kt = tl.load(k_ptr + at, mask=kv, other=0.0, cache_modifier=".cg")  # (BKV, BD)
             s = tl.dot(q, tl.trans(kt)) * scale  # (BQ, BKV)
             key = offs_k[None, :]
             ok = key < Nk
@@ -389,13 +408,39 @@ if triton is not None:
             p = tl.exp(s - m_use[:, None])
             alpha = tl.exp(m_i - m_use)
             l_i = l_i * alpha + tl.sum(p, 1)
-            vt = tl.load(v_ptr + b * svb + hh * svh + offs_k[:, None] * svn + d[None, :],
-                         mask=kv, other=0.0)
+            vt = tl.load(v_ptr + at, mask=kv, other=0.0, cache_modifier=".cg")
             acc = acc * alpha[:, None] + tl.dot(p.to(vt.dtype), vt)
             m_i = m_new
         out = acc / tl.where(l_i > 0, l_i, 1.0)[:, None]
-        tl.store(o_ptr + (b * Nq + offs_q)[:, None] * stride_om + hh * HD + d[None, :],
+        tl.store(o_ptr + (b * Nq + offs_q)[:, None] * A + hh * HD + d[None, :],
                  out.to(o_ptr.dtype.element_ty), mask=qk)
+
+    @triton.jit
+    def _attend_when_done(hlock_ptr, hh, tiles, q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr,
+                          km_ptr, skm, n_rows, Nq, Nk, n_free, heads, scale,
+                          CAUSAL: tl.constexpr, KMASK: tl.constexpr, HD: tl.constexpr,
+                          BQ: tl.constexpr, BD: tl.constexpr, BKV: tl.constexpr):
+        """A GEMM tile of head hh has stored its part of the head's q (and k, v); the last of
+        the head's ``tiles`` tiles to get here runs the head's attention for all n_rows batch
+        rows (every row of the GEMM is in one row tile) and resets the head's counter."""
+        tl.debug_barrier()  # this tile's stores are done before the release below
+        if tl.atomic_add(hlock_ptr + hh, 1, sem="acq_rel") == tiles - 1:
+            for b in range(0, n_rows):
+                _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, b, hh, Nq, Nk,
+                        n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
+            tl.atomic_xchg(hlock_ptr + hh, 0)
+
+    @triton.jit
+    def _attention_kernel(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, Nq, Nk,
+                          n_free, heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr,
+                          HD: tl.constexpr, BQ: tl.constexpr, BD: tl.constexpr,
+                          BKV: tl.constexpr, pf_ptr, pf_bytes, PREFETCH: tl.constexpr,
+                          PDL: tl.constexpr):
+        """Program (b * heads + head): :func:`_attend` of that batch row and head."""
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+        pid = tl.program_id(0)
+        _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, pid // heads,
+                pid % heads, Nq, Nk, n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
 
 
 class _Workspace:
@@ -412,6 +457,7 @@ class _Workspace:
         self.f = torch.empty(M, m.action_ffn, dtype=dtype, device=dev)
         self.ws = torch.empty(M * ws_floats, dtype=torch.float32, device=dev)
         self.locks = torch.zeros(tiles, dtype=torch.int32, device=dev)  # kernels re-zero
+        self.head_locks = torch.zeros(m.heads, dtype=torch.int32, device=dev)  # fused attention
 
 
 @dataclass(frozen=True)
@@ -528,14 +574,41 @@ class FusedActionStep:
             x if w is None else ln.bias, out, out.stride(0), K, ln.eps, SH=sh, SC=sc,
             AFFINE=w is not None, BK=_pow2(K), num_warps=4, **pf.args(False), **self._launch)
 
-    def _matmul(self, a, lin, out, gelu, ws, shape: _Launch, pf):
+    def _attn_args(self, k, v, km, Nq: int, Nk: int) -> dict:
+        """The attention arguments a kernel takes (k / v: (B, heads, Nk, hd) with equal
+        strides, km: (B, Nk) key mask or None)."""
+        if k.stride() != v.stride():
+            raise ValueError(f"K and V caches need equal strides, got {k.stride()} and "
+                             f"{v.stride()}")
+        return {"k_ptr": k, "v_ptr": v, "skb": k.stride(0), "skh": k.stride(1),
+                "skn": k.stride(2), "km_ptr": k if km is None else km,
+                "skm": 0 if km is None else km.stride(0), "Nq": Nq, "Nk": Nk,
+                "heads": self.m.heads, "scale": 1.0 / math.sqrt(self.m.head_dim),
+                "KMASK": km is not None, "HD": self.m.head_dim, "BQ": _pow2(Nq),
+                "BD": _pow2(self.m.head_dim), "BKV": min(self.blocks.bkv, _pow2(Nk))}
+
+    def _fusable(self, M: int, bn: int) -> bool:
+        """Attention can run in a GEMM's tail: one row tile, whole heads per tile or tiles."""
+        hd = self.m.head_dim
+        return bool(self.blocks.fuse_attn) and M <= self._bm(M) and (bn % hd == 0
+                                                                      or hd % bn == 0)
+
+    def _matmul(self, a, lin, out, gelu, ws, shape: _Launch, pf, attn: dict | None = None):
+        """out = [GELU](lin(a)); ``attn``: out is the cross-attention's q, whose attention
+        (:meth:`_attn_args` + n_rows) the GEMM's tail runs into ``ws.o``."""
         M, K = a.shape
         N = lin.weight.shape[0]
-        bl, s = self.blocks, shape
+        bl, s, hd = self.blocks, shape, self.m.head_dim
+        if attn is None:  # unused pointers and sizes
+            attn = {"k_ptr": a, "v_ptr": a, "skb": 0, "skh": 0, "skn": 0, "km_ptr": a,
+                    "skm": 0, "n_rows": 0, "Nq": 0, "Nk": 0, "heads": 0, "scale": 0.0}
+        else:
+            attn = {**attn, "ATTN": True, "HPT": max(1, bl.bn // hd), "TPH": max(1, hd // bl.bn)}
         _matmul_kernel[(s.n_tiles, s.m_tiles, s.split)](
             a, a.stride(0), lin.weight, lin.bias, out, out.stride(0), ws.ws, ws.locks, M, N, K,
-            s.k_split, GELU=gelu, SPLIT=s.split, BM=self._bm(M), BN=bl.bn, BK=bl.bk,
-            num_warps=bl.num_warps, num_stages=bl.num_stages, **pf.args(True), **self._launch)
+            s.k_split, o_ptr=ws.o, hlock_ptr=ws.head_locks, GELU=gelu, SPLIT=s.split,
+            BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
+            num_stages=bl.num_stages, **attn, **pf.args(True), **self._launch)
 
     def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch, pf):
         """x += [gate column ``gate`` of mod + modp] * lin(a); ``gate`` -1: no gate."""
@@ -548,31 +621,29 @@ class FusedActionStep:
             BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
             num_stages=bl.num_stages, **pf.args(True), **self._launch)
 
-    def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch, pf):
+    def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch, pf, fuse: bool):
+        """q -> ws.q, k / v -> the cache's action slots; ``fuse``: and the self-attention
+        -> ws.o in the GEMM's tail."""
         m, bl, s = self.m, self.blocks, shape
         M, K = a.shape
         qn = ex.q_norm.weight if m.qk_norm else a  # unused without qk_norm
         kn = ex.k_norm.weight if m.qk_norm else a
+        Nk = n_ctx + Na
         _qkv_kernel[(s.n_tiles, s.m_tiles, s.split)](
             a, a.stride(0), ex.qkv.weight, ex.qkv.bias, qn, kn, ws.q, ws.q.stride(0), kc,
             kc.stride(0), kc.stride(1), kc.stride(2), vc, vc.stride(0), vc.stride(1),
             vc.stride(2), ws.ws, ws.locks, n_ctx, M, K, s.k_split, Na, m.heads,
-            ex.q_norm.eps if m.qk_norm else 0.0, QK_NORM=m.qk_norm, HD=m.head_dim,
-            SPLIT=s.split, BM=self._bm(M), BN=_pow2(m.head_dim), BK=bl.bk,
-            num_warps=bl.num_warps, num_stages=bl.num_stages, **pf.args(True), **self._launch)
+            ex.q_norm.eps if m.qk_norm else 0.0, ws.o, ws.head_locks, 1.0 / math.sqrt(m.head_dim),
+            QK_NORM=m.qk_norm, HD=m.head_dim, SPLIT=s.split, BM=self._bm(M),
+            BN=_pow2(m.head_dim), BK=bl.bk, ATTN=fuse, CAUSAL=m.causal_actions, BQ=_pow2(Na),
+            BKV=min(bl.bkv, _pow2(Nk)), num_warps=bl.num_warps, num_stages=bl.num_stages,
+            **pf.args(True), **self._launch)
 
-    def _attention(self, q, k, v, out, B, Nq, Nk, n_free, causal, kmask, pf):
-        m, bl = self.m, self.blocks
-        hd = m.head_dim
-        A = m.heads * hd
-        # q / out: (B * Nq, heads * hd) row-major -> (b, head, i) strides
-        _attention_kernel[(B * m.heads,)](
-            q, Nq * A, hd, A, k, k.stride(0), k.stride(1), k.stride(2), v, v.stride(0),
-            v.stride(1), v.stride(2), out, out.stride(0), kmask if kmask is not None else q,
-            kmask.stride(0) if kmask is not None else 0, Nq, Nk, n_free, m.heads,
-            1.0 / math.sqrt(hd), CAUSAL=causal, KMASK=kmask is not None, HD=hd,
-            BQ=_pow2(Nq), BD=_pow2(hd), BKV=min(bl.bkv, _pow2(Nk)), num_warps=bl.num_warps,
-            num_stages=2, **pf.args(False), **self._launch)
+    def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool, pf):
+        """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`)."""
+        _attention_kernel[(B * self.m.heads,)](
+            q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal, num_warps=self.blocks.num_warps,
+            num_stages=2, **attn, **pf.args(False), **self._launch)
 
     # --- the step ------------------------------------------------------------------------------
     @torch.no_grad()
@@ -594,23 +665,30 @@ class FusedActionStep:
         mod = mod_a.reshape(M, 6 * D).contiguous()  # columns: c * D + channel
         x = xa.reshape(M, D).to(torch.float32, copy=True)  # (M, D) fp32 residual stream
         ws = self._workspace(M, xa.dtype, xa.device)
-        plan = self._plan(M)
+        plan, bl = self._plan(M), self.blocks
         kmask = cache.ctx_mask.reshape(B, -1).to(torch.int8) if cache.ck[0] is not None else None
         pf = _Prefetches([lin.weight for layer in model.layers for lin in _gemms(layer.action)],
                          self.blocks.prefetch)
+        fuse_self, fuse_cross = self._fusable(M, _pow2(self.m.head_dim)), self._fusable(M, bl.bn)
         for i, layer in enumerate(model.layers):
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
             self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, pf)
-            self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"], pf)
-            self._attention(ws.q, kc, vc, ws.o, B, Na, n_ctx + Na, n_ctx,
-                            self.m.causal_actions, None, pf)
+            self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"], pf, fuse_self)
+            if not fuse_self:
+                self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na),
+                                n_ctx, self.m.causal_actions, pf)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"], pf)
             if ex.cross:
                 self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, pf)
-                self._matmul(ws.h, ex.cq, ws.q, False, ws, plan["cq"], pf)
                 ck, cv = cache.ck[i], cache.cv[i]
-                self._attention(ws.q, ck, cv, ws.o, B, Na, ck.shape[2], 0, False, kmask, pf)
+                cross = self._attn_args(ck, cv, kmask, Na, ck.shape[2])
+                if fuse_cross:
+                    self._matmul(ws.h, ex.cq, ws.q, False, ws, plan["cq"], pf,
+                                 {**cross, "n_rows": B})
+                else:
+                    self._matmul(ws.h, ex.cq, ws.q, False, ws, plan["cq"], pf)
+                    self._attention(ws.q, ws.o, B, cross, 0, False, pf)
                 self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"], pf)
             self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, pf)
             self._matmul(ws.h, ex.ffn[0], ws.f, True, ws, plan["up"], pf)

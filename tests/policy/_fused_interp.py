@@ -123,6 +123,13 @@ CASES = {
     "split_all": lambda: check_step(None, Blocks(split_all=1, bk=16, bn=16)),
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
+    # attention in the GEMM tails: one tile a head, two tiles a head with split-K everywhere,
+    # two heads a tile; then a layer without causal mask / qk-norm
+    "fuse_attn": lambda: check_step(None, Blocks(fuse_attn=1)),
+    "fuse_attn_tiles": lambda: check_step(None, Blocks(fuse_attn=1, split_all=1, bn=16, bk=16)),
+    "fuse_attn_wide": lambda: check_step(None, Blocks(fuse_attn=1, bn=64)),
+    "fuse_attn_plain": lambda: check_step({"causal_actions": False, "qk_norm": False},
+                                          Blocks(fuse_attn=1)),
     "euler": check_euler,
     "errors": check_errors,
 }
