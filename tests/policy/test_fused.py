@@ -71,8 +71,10 @@ def test_tile_specs():
     for bad in ("bq=3", "bn", "bn=x"):
         with pytest.raises(ValueError, match=f"tile spec item '{bad}'.*'bm'"):
             Blocks.from_spec(bad)
-    with pytest.raises(ValueError, match="Blocks.atomic must be 0 or 1, got 2"):
+    with pytest.raises(ValueError, match=r"Blocks.atomic must be one of \(0, 1\), got 2"):
         Blocks.from_spec("atomic=2")
+    with pytest.raises(ValueError, match=r"Blocks.prefetch must be one of \(0, 1, 2\), got 3"):
+        Blocks(prefetch=3)
 
 
 def test_refuses_weights_the_kernels_would_misread():
