@@ -154,13 +154,14 @@ if triton is not None:
             tl.extra.cuda.gdc_launch_dependents()
 
     @triton.jit
-    def _split_sum(acc, ws_ptr, lock_ptr, tile, pid_s, offs_m, offs_n, M, N,
+    def _split_sum(acc, ws_ptr, lock_ptr, tile, pid_s, offs_m, offs_n, n_ok, M, N,
                    SPLIT: tl.constexpr):
         """Deterministic split-K: store this split's fp32 partial of the (M, N) product in
-        ws[pid_s]; the split that arrives last at ``tile``'s counter gets the sum of all
+        ws[pid_s] (columns offs_n where n_ok: a QKV tile wider than its head must not touch
+        the next head's); the split that arrives last at ``tile``'s counter gets the sum of all
         partials in split order (others: zeros) and resets the counter for the next replay.
         -> (sum, is_last)."""
-        ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
+        ok = (offs_m[:, None] < M) & n_ok[None, :]
         part = ws_ptr + offs_m[:, None] * N + offs_n[None, :]
         tl.store(part + pid_s * M * N, acc, mask=ok)
         tl.debug_barrier()  # every thread's partial is written before the release below
@@ -237,7 +238,7 @@ if triton is not None:
         last = True
         if SPLIT > 1:
             acc, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
-                                   tl.program_id(2), offs_m, offs_n, M, N, SPLIT)
+                                   tl.program_id(2), offs_m, offs_n, n_ok, M, N, SPLIT)
         if last:
             acc += tl.load(b_ptr + offs_n, mask=n_ok, other=0.0).to(tl.float32)[None, :]
             if GELU:  # tanh approximation, written with exp (portable to the interpreter)
@@ -278,7 +279,8 @@ if triton is not None:
         last = True
         if SPLIT > 1:
             acc, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + t,
-                                   tl.program_id(2), offs_m, col, M, 3 * heads * HD, SPLIT)
+                                   tl.program_id(2), offs_m, col, dd, M, 3 * heads * HD,
+                                   SPLIT)
         if last:
             _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn,
                           v_ptr, svb, svh, svn, kv_at, M, Na, heads, qk_eps, t, offs_m, d,
@@ -370,7 +372,7 @@ if triton is not None:
                           sem="relaxed")
         else:
             tot, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
-                                   pid_s, offs_m, offs_n, M, N, SPLIT)
+                                   pid_s, offs_m, offs_n, offs_n < N, M, N, SPLIT)
             if last:
                 _residual_epilogue(tot, offs_m, offs_n, b_ptr, x_ptr, stride_xm, mod_ptr,
                                    stride_modm, modp_ptr, M, N, G)
@@ -548,7 +550,9 @@ class FusedActionStep:
             A, D, F = m.heads * m.head_dim, m.action_dim, m.action_ffn
             up = bool(bl.split_all)
             self._plans[M] = {
-                "qkv": self._shape(M, 3 * A, D, _pow2(m.head_dim), up, True),
+                # one program per head of q, k and v: tiles of pow2(head_dim) columns each
+                "qkv": self._shape(M, 3 * m.heads * _pow2(m.head_dim), D, _pow2(m.head_dim), up,
+                                   True),
                 "cq": self._shape(M, A, D, bl.bn, up, True),
                 "up": self._shape(M, F, D, bl.bn, up, True),
                 "o": self._shape(M, D, A, bl.bn, True, False),

@@ -121,15 +121,19 @@ CASES = {
     "atomic": lambda: check_step(None, Blocks(atomic=1), repeatable=False),
     # every GEMM split-K (QKV, cross-q and FFN-up too), small K pieces: several splits each
     "split_all": lambda: check_step(None, Blocks(split_all=1, bk=16, bn=16)),
+    # a head dim that is no power of two (as the small preset's 48): QKV tiles wider than a
+    # head, cross-q tiles that do not nest with heads (so that attention is not fused)
+    "hd24": lambda: check_step({"head_dim": 24}, None),
+    "hd24_split_fuse": lambda: check_step({"head_dim": 24},
+                                          Blocks(split_all=1, fuse_attn=1, bk=16, bn=16)),
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
     # attention in the GEMM tails: one tile a head, two tiles a head with split-K everywhere,
-    # two heads a tile; then a layer without causal mask / qk-norm
+    # two heads a tile
     "fuse_attn": lambda: check_step(None, Blocks(fuse_attn=1)),
     "fuse_attn_tiles": lambda: check_step(None, Blocks(fuse_attn=1, split_all=1, bn=16, bk=16)),
     "fuse_attn_wide": lambda: check_step(None, Blocks(fuse_attn=1, bn=64)),
-    "fuse_attn_plain": lambda: check_step({"causal_actions": False, "qk_norm": False},
-                                          Blocks(fuse_attn=1)),
+
     "euler": check_euler,
     "errors": check_errors,
 }

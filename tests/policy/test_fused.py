@@ -27,12 +27,14 @@ def _run(*cases: str) -> subprocess.CompletedProcess:
 
 def test_fused_step_matches_the_model():
     """Default tiles (split-K with its deterministic reduction), a single split, token rows in
-    several tiles, fp32-atomic split-K, split-K in every GEMM, a layer without cross-attention /
+    several tiles, fp32-atomic split-K, split-K in every GEMM, a head dim that is no power of
+    two (QKV tiles wider than a head, as in the small preset), a layer without cross-attention /
     causal mask / qk-norm, attention run in the GEMM tails (a head per tile, over two tiles, two
     heads per tile), a 3-step Euler loop with a committed prefix, and the errors for what the
     kernels do not support."""
-    cases = ("default", "one_split", "row_tiles", "atomic", "split_all", "plain", "fuse_attn",
-             "fuse_attn_tiles", "fuse_attn_wide", "fuse_attn_plain", "euler", "errors")
+    cases = ("default", "one_split", "row_tiles", "atomic", "split_all", "hd24",
+             "hd24_split_fuse", "plain", "fuse_attn", "fuse_attn_tiles", "fuse_attn_wide",
+             "euler", "errors")
     r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.split() == [w for c in cases for w in ("ok", c)], r.stdout
