@@ -133,7 +133,6 @@ CASES = {
     "fuse_attn": lambda: check_step(None, Blocks(fuse_attn=1)),
     "fuse_attn_tiles": lambda: check_step(None, Blocks(fuse_attn=1, split_all=1, bn=16, bk=16)),
     "fuse_attn_wide": lambda: check_step(None, Blocks(fuse_attn=1, bn=64)),
-
     "euler": check_euler,
     "errors": check_errors,
 }
