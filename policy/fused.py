@@ -596,11 +596,12 @@ class FusedActionStep:
                 "KMASK": km is not None, "HD": self.m.head_dim, "BQ": _pow2(Nq),
                 "BD": _pow2(self.m.head_dim), "BKV": min(self.blocks.bkv, _pow2(Nk))}
 
-    def _fusable(self, M: int, bn: int) -> bool:
-        """Attention can run in a GEMM's tail: one row tile, whole heads per tile or tiles."""
+    def _fusable(self, M: int, bn: int | None = None) -> bool:
+        """Attention can run in a GEMM's tail: one row tile, and column tiles of ``bn`` that
+        hold whole heads or split them evenly (None: one head per tile, as in the QKV GEMM)."""
         hd = self.m.head_dim
-        return bool(self.blocks.fuse_attn) and M <= self._bm(M) and (bn % hd == 0
-                                                                      or hd % bn == 0)
+        return (bool(self.blocks.fuse_attn) and M <= self._bm(M)
+                and (bn is None or bn % hd == 0 or hd % bn == 0))
 
     def _matmul(self, a, lin, out, gelu, ws, shape: _Launch, pf, attn: dict | None = None):
         """out = [GELU](lin(a)); ``attn``: out is the cross-attention's q, whose attention
@@ -630,22 +631,21 @@ class FusedActionStep:
             BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
             num_stages=bl.num_stages, **pf.args(True), **self._launch)
 
-    def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch, pf, fuse: bool):
+    def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch, pf, attn: dict, fuse: bool):
         """q -> ws.q, k / v -> the cache's action slots; ``fuse``: and the self-attention
-        -> ws.o in the GEMM's tail."""
+        (``attn``, :meth:`_attn_args` of kc / vc) -> ws.o in the GEMM's tail."""
         m, bl, s = self.m, self.blocks, shape
         M, K = a.shape
         qn = ex.q_norm.weight if m.qk_norm else a  # unused without qk_norm
         kn = ex.k_norm.weight if m.qk_norm else a
-        Nk = n_ctx + Na
         _qkv_kernel[(s.n_tiles, s.m_tiles, s.split)](
             a, a.stride(0), ex.qkv.weight, ex.qkv.bias, qn, kn, ws.q, ws.q.stride(0), kc,
             kc.stride(0), kc.stride(1), kc.stride(2), vc, vc.stride(0), vc.stride(1),
             vc.stride(2), ws.ws, ws.locks, n_ctx, M, K, s.k_split, Na, m.heads,
-            ex.q_norm.eps if m.qk_norm else 0.0, ws.o, ws.head_locks, 1.0 / math.sqrt(m.head_dim),
+            ex.q_norm.eps if m.qk_norm else 0.0, ws.o, ws.head_locks, attn["scale"],
             QK_NORM=m.qk_norm, HD=m.head_dim, SPLIT=s.split, BM=self._bm(M),
-            BN=_pow2(m.head_dim), BK=bl.bk, ATTN=fuse, CAUSAL=m.causal_actions, BQ=_pow2(Na),
-            BKV=min(bl.bkv, _pow2(Nk)), num_warps=bl.num_warps, num_stages=bl.num_stages,
+            BN=_pow2(m.head_dim), BK=bl.bk, ATTN=fuse, CAUSAL=m.causal_actions, BQ=attn["BQ"],
+            BKV=attn["BKV"], num_warps=bl.num_warps, num_stages=bl.num_stages,
             **pf.args(True), **self._launch)
 
     def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool, pf):
@@ -678,15 +678,15 @@ class FusedActionStep:
         kmask = cache.ctx_mask.reshape(B, -1).to(torch.int8) if cache.ck[0] is not None else None
         pf = _Prefetches([lin.weight for layer in model.layers for lin in _gemms(layer.action)],
                          self.blocks.prefetch)
-        fuse_self, fuse_cross = self._fusable(M, _pow2(self.m.head_dim)), self._fusable(M, bl.bn)
+        fuse_self, fuse_cross = self._fusable(M), self._fusable(M, bl.bn)
         for i, layer in enumerate(model.layers):
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
+            own = self._attn_args(kc, vc, None, Na, n_ctx + Na)
             self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, pf)
-            self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"], pf, fuse_self)
+            self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"], pf, own, fuse_self)
             if not fuse_self:
-                self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na),
-                                n_ctx, self.m.causal_actions, pf)
+                self._attention(ws.q, ws.o, B, own, n_ctx, self.m.causal_actions, pf)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"], pf)
             if ex.cross:
                 self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, pf)

@@ -122,7 +122,7 @@ CASES = {
     # every GEMM split-K (QKV, cross-q and FFN-up too), small K pieces: several splits each
     "split_all": lambda: check_step(None, Blocks(split_all=1, bk=16, bn=16)),
     # a head dim that is no power of two (as the small preset's 48): QKV tiles wider than a
-    # head, cross-q tiles that do not nest with heads (so that attention is not fused)
+    # head (self-attention fused), cross-q tiles that do not nest with heads (cross not fused)
     "hd24": lambda: check_step({"head_dim": 24}, None),
     "hd24_split_fuse": lambda: check_step({"head_dim": 24},
                                           Blocks(split_all=1, fuse_attn=1, bk=16, bn=16)),
