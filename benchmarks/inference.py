@@ -148,9 +148,9 @@ def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
         Hz = next(iter(noise.values())).shape[1]
         reserve = smp.kv_reserve(Hz)
         args = (counts, lat, ids, tmask, state, sv)
-        cache = smp._prefill(*args, reserve=reserve)
+        cache = smp.prefill(*args, reserve=reserve)
         a_sig = torch.full((frame.shape[0], Hz), 0.5, device=frame.device)
-        pre = _graph_ms(lambda: smp._prefill(*args, reserve=reserve), iters, warmup)[0]
+        pre = _graph_ms(lambda: smp.prefill(*args, reserve=reserve), iters, warmup)[0]
         step = _graph_ms(lambda: smp._step(cache, noise, a_sig), iters, warmup)[0]
     return {"prefill_ms": pre, "action_step_ms": step, "steps": smp.steps,
             "prefill_plus_steps_ms": pre + smp.steps * step}

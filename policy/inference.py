@@ -31,6 +31,9 @@ to 35.4 ms, the same outputs. ``fused+cudagraph`` takes it to 29.2 ms, and to 26
 Static KV (``static_kv=True``, implied by the last five modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
 slots in place, instead of concatenating context and action keys anew in every layer and step.
+Those modes also compute every layer's cross-attention keys/values of the text/state context in
+one GEMM (:meth:`UniWAM.pack_context_kv`; 120 small GEMMs in one for the paper preset), from a
+packed copy of those weights that the sampler refreshes when the model's weights change.
 """
 
 from __future__ import annotations
@@ -135,6 +138,35 @@ class ActionSampler:
             else:
                 self._step = torch.compile(model.action_step, dynamic=False, options=opts)
         self._graphs: dict = {}
+        # static-KV modes: every layer's context K/V in one GEMM (UniWAM.pack_context_kv), from
+        # a copy of those weights that each call re-packs in place if the model's changed
+        self._ctx_kv = model.pack_context_kv() if self.static_kv else None
+        self._ctx_kv_key = self._ctx_kv_params()
+
+    def _ctx_kv_params(self) -> tuple:
+        """(storage, in-place version) of every packed weight: a changed entry (weights
+        loaded, trained or replaced since packing) means the packed copy is stale."""
+        if self._ctx_kv is None:
+            return ()
+        return tuple((p.data_ptr(), p._version) for lin in self.model.context_kv_linears()
+                     for p in (lin.weight, lin.bias))
+
+    def _refresh_ctx_kv(self) -> None:
+        key = self._ctx_kv_params()
+        if key == self._ctx_kv_key:
+            return
+        w = self.model.context_kv_linears()[0].weight
+        if (self._ctx_kv[0].dtype, self._ctx_kv[0].device) == (w.dtype, w.device):
+            self.model.pack_context_kv(out=self._ctx_kv)  # in place: captured graphs see it
+        else:  # the model moved or changed dtype: its graphs hold stale pointers as well
+            self._ctx_kv = self.model.pack_context_kv()
+            self._graphs.clear()
+        self._ctx_kv_key = self._ctx_kv_params()
+
+    def prefill(self, counts, lat, text_ids, text_mask, state, state_valid, reserve: int):
+        """The prefill as this sampler runs it (its compiled form and packed context K/V)."""
+        return self._prefill(counts, lat, text_ids, text_mask, state, state_valid,
+                             reserve=reserve, ctx_kv=self._ctx_kv)
 
     def kv_reserve(self, H: int) -> int:
         """Action slots the prefill reserves in each layer's K/V for horizon H (0: no static KV)."""
@@ -158,7 +190,7 @@ class ActionSampler:
         B = lat.shape[0]
         Hz = next(iter(x.values())).shape[1]
         if self.use_cache:
-            cache = self._prefill(*args, reserve=self.kv_reserve(Hz))
+            cache = self.prefill(*args, reserve=self.kv_reserve(Hz))
         if P:
             for s in x:
                 x[s][:, :P] = prefix[s][:, :P].float()
@@ -191,6 +223,7 @@ class ActionSampler:
         if P and prefix is None:
             raise ValueError(f"prefix length {P} given without prefix actions")
         counts = {s: int(n) for s, n in counts.items()}
+        self._refresh_ctx_kv()
         if "cudagraph" not in self.mode:
             return self._run(counts, frame, text_ids, text_mask, state, state_valid, noise,
                              prefix, P)

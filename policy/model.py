@@ -382,14 +382,15 @@ class MoTLayer(nn.Module):
         return x
 
     def forward(self, xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, past=None, ctx_a_kv=None,
-                rows=None, kv_at=None):
+                rows=None, kv_at=None, ctx_v_kv=None):
         """Joint step. xv (B, Nv, Dv) or None, xa (B, Na, Da) or None.
 
         ``past`` = (k, v) (B, h, Np, hd) of already-computed context tokens placed *before* the
         keys of this call. With ``kv_at`` = Np, ``past`` is instead a (B, h, Np + N, hd) buffer
         pair and this call's keys/values are written into its tail in place. ``rows`` =
-        {stream: B_s} routes action rows to their expert (arch "separate" only). Returns
-        (xv, xa, k_all, v_all).
+        {stream: B_s} routes action rows to their expert (arch "separate" only). ``ctx_a_kv`` /
+        ``ctx_v_kv``: the action / video expert's cross-attention keys and values of ``ctx``,
+        each (B, h, Lc, hd), where already computed. Returns (xv, xa, k_all, v_all).
         """
         qs, ks, vs, parts = [], [], [], []
         if past is not None and kv_at is None:
@@ -429,7 +430,7 @@ class MoTLayer(nn.Module):
             for (ex, sl), md in zip(groups, gm, strict=True):
                 rs = slice(None) if sl is None else sl
                 if name == "v":
-                    ck, cv = ex.ctx_kv(ctx)
+                    ck, cv = ctx_v_kv if ctx_v_kv is not None else ex.ctx_kv(ctx)
                 elif ex.cross:
                     if ctx_a_kv is not None:
                         ck, cv = ctx_a_kv if sl is None else (ctx_a_kv[0][sl], ctx_a_kv[1][sl])
@@ -710,17 +711,67 @@ class UniWAM(nn.Module):
         return vid, vel
 
     # --- cached inference --------------------------------------------------------------------
+    def context_kv_linears(self) -> list[nn.Linear]:
+        """The projections of the context (text + state tokens) to cross-attention keys and
+        values, in the order :meth:`pack_context_kv` stacks them: per layer the video expert's
+        ``ck``, ``cv``, then the action expert's where it has cross-attention (arch "separate"
+        routes rows to two action experts, so its action projections stay per layer)."""
+        out = []
+        for layer in self.layers:
+            out += [layer.video.ck, layer.video.cv]
+            if self.arch != "separate" and layer.action_cross:
+                out += [layer.action.ck, layer.action.cv]
+        return out
+
+    @torch.no_grad()
+    def pack_context_kv(self, out: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """Every layer's context K/V projections stacked into one linear map, so that the
+        prefill computes them all in one GEMM instead of 2-4 small ones a layer (each a kernel
+        of fixed cost that far exceeds its weight streaming at Lc = Lt + 1 tokens a row).
+
+        -> (weight (N, text_dim), bias (N,)), N = layers x (2 or 4) x heads x head_dim; a copy
+        of those weights (the paper preset: 377M parameters, 755 MB in bf16), so pass ``out``,
+        a pair of that shape, to refresh it in place after the model's weights changed."""
+        lins = self.context_kv_linears()
+        w = torch.cat([lin.weight for lin in lins], 0, out=None if out is None else out[0])
+        b = torch.cat([lin.bias for lin in lins], 0, out=None if out is None else out[1])
+        return w, b
+
+    def _layer_context_kv(self, ctx: torch.Tensor, packed) -> list[list[tuple]]:
+        """ctx (B, Lc, text_dim) through :meth:`pack_context_kv`'s map -> per layer
+        [(ck, cv) of the video expert, then of the action expert where packed], each
+        (B, h, Lc, hd), views of the one GEMM's output."""
+        w, b = packed
+        per = len(self.context_kv_linears()) // len(self.layers)
+        A = self.cfg.model.heads * self.cfg.model.head_dim
+        if w.shape != (len(self.layers) * per * A, ctx.shape[-1]) or b.shape != w.shape[:1]:
+            raise ValueError(f"packed context K/V weights must be ({len(self.layers) * per * A}, "
+                             f"{ctx.shape[-1]}) and ({len(self.layers) * per * A},) (see "
+                             f"pack_context_kv), got {tuple(w.shape)} and {tuple(b.shape)}")
+        y = F.linear(ctx, w, b)  # (B, Lc, layers * per * A)
+        ex = self.layers[0].video
+        out = []
+        for i in range(len(self.layers)):
+            kv = [ex.heads_split(y[..., (i * per + j) * A: (i * per + j + 1) * A])
+                  for j in range(per)]  # each (B, h, Lc, hd)
+            out.append([(kv[j], kv[j + 1]) for j in range(0, per, 2)])
+        return out
+
     @torch.no_grad()
     def prefill(self, counts, lat_cur, text_ids, text_mask, state, state_valid,
-                reserve: int = 0) -> KVCache:
+                reserve: int = 0, ctx_kv: tuple[torch.Tensor, torch.Tensor] | None = None
+                ) -> KVCache:
         """Run V_t and the learnable tokens through every layer once; keep their K/V.
 
         ``reserve`` = Na > 0 allocates Na action slots after the context in every layer's K/V
-        (static-KV mode, shapes fixed for CUDA graphs); ``action_step`` then writes there."""
+        (static-KV mode, shapes fixed for CUDA graphs); ``action_step`` then writes there.
+        ``ctx_kv``: the weights of :meth:`pack_context_kv`, to compute all layers' context K/V
+        in one GEMM (the same values)."""
         B = lat_cur.shape[0]
         dev = lat_cur.device
         n = self.cfg.model.n_learnable
         ctx, ctx_mask = self.context(text_ids, text_mask, state, state_valid)
+        packed = None if ctx_kv is None else self._layer_context_kv(ctx, ctx_kv)
         xv = torch.cat([self._embed_video(lat_cur, 0), self._learn(self.learn_video, counts)], 1)
         xa = self._learn(self.learn_action, counts) if n else None  # (B, n, Da)
         _, mod_v = self.video_time(torch.zeros(B, xv.shape[1], device=dev))
@@ -728,10 +779,14 @@ class UniWAM(nn.Module):
         mask = self._mask(("prefill",), dev)
         rows = self._rows(counts)
         ks, vs, cks, cvs = [], [], [], []
-        for layer in self.layers:
-            cka = layer.action_ctx_kv(ctx, rows)
+        for i, layer in enumerate(self.layers):
+            ckv = None if packed is None else packed[i][0]
+            if packed is not None and len(packed[i]) > 1:
+                cka = packed[i][1]
+            else:
+                cka = layer.action_ctx_kv(ctx, rows)
             xv, xa, k, v = layer(xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, ctx_a_kv=cka,
-                                 rows=rows)
+                                 rows=rows, ctx_v_kv=ckv)
             if reserve:  # (B, h, Nc, hd) -> (B, h, Nc + reserve, hd), tail zeroed
                 tail = k.new_zeros(*k.shape[:2], reserve, k.shape[3])
                 k, v = torch.cat([k, tail], 2), torch.cat([v, tail], 2)

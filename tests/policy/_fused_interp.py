@@ -38,12 +38,17 @@ def _setup(model_over: dict | None = None, seed: int = 0):
 
 
 @torch.no_grad()
-def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool = True) -> None:
-    """One step equals the model's own action step, and so do the cache slots it writes."""
+def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool = True,
+               packed: bool = False) -> None:
+    """One step equals the model's own action step, and so do the cache slots it writes.
+    ``packed``: the fused step's cache comes from the prefill with all layers' context K/V in
+    one GEMM, as the sampler runs it (the cross K/V are then strided views of that output)."""
     cfg, m, inp, args = _setup(model_over)
     H = cfg.model.horizon
     ref_cache = m.prefill(**args, reserve=H)
-    cache = m.prefill(**args, reserve=H)
+    cache = m.prefill(**args, reserve=H, ctx_kv=m.pack_context_kv() if packed else None)
+    if packed:
+        assert not cache.ck[0].is_contiguous()
     sig = torch.full((3, H), 0.6)
     sig[:, :2] = 0.0  # a committed prefix: clean tokens, another modulation
     ref = m.action_step(ref_cache, inp["actions"], sig)
@@ -114,7 +119,7 @@ def check_errors() -> None:
 
 
 CASES = {
-    "default": lambda: check_step(None, None),
+    "default": lambda: check_step(None, None, packed=True),
     "one_split": lambda: check_step(None, Blocks(target_ctas=1, bn=32, bk=32)),
     # 24 token rows in two 16-row tiles, key blocks of 16: partial tiles everywhere
     "row_tiles": lambda: check_step(None, Blocks(bm=16, bn=16, bk=32, bkv=16)),
@@ -130,7 +135,7 @@ CASES = {
                                  "qk_norm": False}, None),
     # attention in the GEMM tails: one tile a head, two tiles a head with split-K everywhere,
     # two heads a tile
-    "fuse_attn": lambda: check_step(None, Blocks(fuse_attn=1)),
+    "fuse_attn": lambda: check_step(None, Blocks(fuse_attn=1), packed=True),
     "fuse_attn_tiles": lambda: check_step(None, Blocks(fuse_attn=1, split_all=1, bn=16, bk=16)),
     "fuse_attn_wide": lambda: check_step(None, Blocks(fuse_attn=1, bn=64)),
     "euler": check_euler,

@@ -267,11 +267,26 @@ def test_compilefull_sampler_equals_eager_on_cpu(model):
     tok, counts, inputs = _one_row_per_stream(model, 9, ["pick up the cup", "go to the table"], [True, True])
     fast = ActionSampler(model, tok, 10, mode="compilefull")
     assert fast.static_kv and fast.attn_impl == "sdpa" and not fast.pdl  # PDL: CUDA sm90+ only
+    first = fast(counts, *inputs, 0)
     for P in (0, 3):
         ref = ActionSampler(model, tok, 10)(counts, *inputs, P)
         out = fast(counts, *inputs, P)
         for s in ref:
             torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
+    # the packed copy of the context K/V weights follows the model's: weights loaded after the
+    # sampler was built are the ones it runs
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    changed = {k: (v + 0.3 * torch.randn_like(v)) if ".ck." in k or ".cv." in k else v
+               for k, v in before.items()}
+    try:
+        model.load_state_dict(changed)
+        ref = ActionSampler(model, tok, 10)(counts, *inputs, 0)
+        out = fast(counts, *inputs, 0)
+        for s in ref:
+            assert (ref[s] - first[s]).abs().max() > 1e-3  # the change matters
+            torch.testing.assert_close(out[s], ref[s], atol=1e-5, rtol=0)
+    finally:
+        model.load_state_dict(before)
 
 
 def test_pdl_is_refused_where_it_cannot_run(model):

@@ -347,3 +347,52 @@ def test_a_joint_row_without_its_other_stream_keeps_those_dims_on_the_placeholde
     assert other(nav_only, "nav", "nav").abs().max() > 1e-3
     both = run({"manip": 1, "nav": 1})
     assert other(both, "nav", "manip").abs().max() > 1e-3 and other(both, "manip", "nav").abs().max() > 1e-3
+
+
+@pytest.mark.parametrize("name,cross", [("d_mixed_independent", True), ("b_separate", True),
+                                        ("d_mixed_independent", False)])
+@torch.no_grad()
+def test_prefill_with_packed_context_kv_equals_per_layer_projections(name, cross):
+    """``prefill(ctx_kv=pack_context_kv())`` computes every layer's cross-attention K/V of the
+    context in one GEMM: the cache (self-attention K/V, the action expert's cross K/V) and the
+    steps on it are the per-layer prefill's, for the default arch, for two action experts (only
+    the video projections packed) and without action cross-attention (video only)."""
+    import dataclasses
+
+    m = _model(name)
+    if not cross:
+        cfg = dataclasses.replace(m.cfg, model=dataclasses.replace(m.cfg.model,
+                                                                    action_cross_attn=False))
+        torch.manual_seed(0)
+        m = UniWAM(cfg).eval()
+    per = {"d_mixed_independent": 4 if cross else 2, "b_separate": 2}[name]
+    assert len(m.context_kv_linears()) == per * len(m.layers)
+    inp = model_inputs(m.cfg, {"manip": 2, "nav": 1}, seed=3)
+    args = {k: inp[k] for k in ("counts", "lat_cur", "text_ids", "text_mask", "state",
+                                "state_valid")}
+    R = m.action_tokens(m.cfg.model.horizon)
+    ref = m.prefill(**args, reserve=R)
+    packed = m.pack_context_kv()
+    got = m.prefill(**args, reserve=R, ctx_kv=packed)
+    for a, b in [*zip(ref.k, got.k, strict=True), *zip(ref.v, got.v, strict=True)]:
+        torch.testing.assert_close(b, a, atol=1e-6, rtol=0)
+    for a, b in [*zip(ref.ck, got.ck, strict=True), *zip(ref.cv, got.cv, strict=True)]:
+        assert (a is None) == (not cross) and (b is None) == (a is None)
+        if a is not None:
+            torch.testing.assert_close(b, a, atol=1e-6, rtol=0)
+    noise = inp["actions"]
+    a = euler_sample(lambda x, sg: m.action_step(ref, x, sg), noise, 3)
+    b = euler_sample(lambda x, sg: m.action_step(got, x, sg), noise, 3)
+    for s in a:
+        torch.testing.assert_close(b[s], a[s], atol=1e-6, rtol=0)
+    # a stale copy gives other keys; refreshing it in place (the sampler's path) mends that
+    m.layers[0].video.cv.weight.add_(0.5)  # changes the video stream, so later keys
+    stale = m.prefill(**args, reserve=R, ctx_kv=packed)
+    fresh = m.prefill(**args, reserve=R)
+    assert (stale.k[-1] - fresh.k[-1]).abs().max() > 1e-3
+    w_ptr = packed[0].data_ptr()
+    assert m.pack_context_kv(out=packed)[0].data_ptr() == w_ptr
+    torch.testing.assert_close(m.prefill(**args, reserve=R, ctx_kv=packed).k[-1], fresh.k[-1],
+                               atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match=r"packed context K/V weights must be \("):
+        m.prefill(**args, ctx_kv=(packed[0][:-1], packed[1][:-1]))
