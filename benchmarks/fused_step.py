@@ -8,8 +8,9 @@ For each ``--blocks`` spec (``NAME=INT,...`` over ``fused.Blocks``; "" is the de
 and records the median step time, the largest difference to the eager step, and with
 ``--profile`` the kernel-time table of one replay. ``--compiled`` also times the step that the
 ``compilefull+cudagraph`` mode runs (torch.compile of ``UniWAM.action_step``, about a minute to
-compile). ``--prefill compiled`` (and ``autotune``) also times and profiles the static-KV
-prefill as the compiled sampler modes run it (and with inductor's GEMM autotuning). GPU only:
+compile). ``--prefill compiled`` (``packed``, ``autotune``) also times and profiles the static-KV
+prefill compiled whole, with per-layer context K/V projections (with them packed into one GEMM as
+the compiled sampler modes run it; that plus inductor's GEMM autotuning). GPU only:
 bf16, random weights, 1 manip + 1 nav row, H = 32.
 """
 
@@ -37,9 +38,12 @@ def main(argv=None) -> int:
     p.add_argument("--iters", type=int, default=50)
     p.add_argument("--profile", action="store_true", help="kernel table of each spec's step")
     p.add_argument("--compiled", action="store_true", help="also time the compiled step")
-    p.add_argument("--prefill", action="append", default=[], choices=("compiled", "autotune"),
-                   help="also time and profile the prefill as the compiled sampler modes run it "
-                        "(compiled), or with inductor's GEMM autotuning (autotune); repeatable")
+    p.add_argument("--prefill", action="append", default=[],
+                   choices=("compiled", "packed", "autotune"),
+                   help="also time and profile the compiled static-KV prefill: with each layer's "
+                        "context K/V projections (compiled), with all of them in one GEMM as the "
+                        "sampler runs it (packed), or that with inductor's GEMM autotuning "
+                        "(autotune); repeatable")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if not torch.cuda.is_available():
@@ -115,16 +119,19 @@ def main(argv=None) -> int:
 
 
 def _prefill(model, counts, lat, ids, tmask, state, sv, reserve, kind, iters):
-    """The static-KV prefill compiled as one graph (with PDL, as the sampler's compiled CUDA-graph
-    modes run it; ``autotune``: plus inductor's GEMM autotuning), replayed in a CUDA graph:
-    median ms, compile seconds and the kernel table of one replay."""
+    """The static-KV prefill compiled as one graph with PDL (``packed``: the context K/V of all
+    layers in one GEMM, as the sampler's compiled CUDA-graph modes run it; ``autotune``: that plus
+    inductor's GEMM autotuning), replayed in a CUDA graph: median ms, compile seconds and the
+    kernel table of one replay."""
     opts = {"triton.enable_pdl": True}
     if kind == "autotune":
         opts.update(max_autotune_gemm=True, max_autotune_gemm_backends="ATEN,TRITON")
+    ctx_kv = None if kind == "compiled" else model.pack_context_kv()
     t0 = time.perf_counter()
     try:
         fn = torch.compile(model.prefill, dynamic=False, options=opts)
-        call = lambda: fn(counts, lat, ids, tmask, state, sv, reserve=reserve)  # noqa: E731
+        call = lambda: fn(counts, lat, ids, tmask, state, sv, reserve=reserve,  # noqa: E731
+                          ctx_kv=ctx_kv)
         med, best = bench._graph_ms(call, iters, 3)
         g, _ = bench.capture_graph(call)
         return {"median_ms": med, "min_ms": best, "setup_s": time.perf_counter() - t0,
