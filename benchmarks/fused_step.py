@@ -8,9 +8,11 @@ For each ``--blocks`` spec (``NAME=INT,...`` over ``fused.Blocks``; "" is the de
 and records the median step time, the largest difference to the eager step, and with
 ``--profile`` the kernel-time table of one replay. ``--compiled`` also times the step that the
 ``compilefull+cudagraph`` mode runs (torch.compile of ``UniWAM.action_step``, about a minute to
-compile). ``--prefill compiled`` (``packed``, ``autotune``) also times and profiles the static-KV
-prefill compiled whole, with per-layer context K/V projections (with them packed into one GEMM as
-the compiled sampler modes run it; that plus inductor's GEMM autotuning). GPU only:
+compile). ``--prefill compiled`` (``packed``, ``streams``, ``autotune``) also times and profiles
+the static-KV prefill compiled whole, with per-layer context K/V projections (with them packed
+into one GEMM as the compiled sampler modes run it; that with the action expert on a second
+stream, ``policy/prefill.py``; packed plus inductor's GEMM autotuning), and checks its K/V
+against the eager prefill's. GPU only:
 bf16, random weights, 1 manip + 1 nav row, H = 32.
 """
 
@@ -39,11 +41,12 @@ def main(argv=None) -> int:
     p.add_argument("--profile", action="store_true", help="kernel table of each spec's step")
     p.add_argument("--compiled", action="store_true", help="also time the compiled step")
     p.add_argument("--prefill", action="append", default=[],
-                   choices=("compiled", "packed", "autotune"),
+                   choices=("compiled", "packed", "streams", "autotune"),
                    help="also time and profile the compiled static-KV prefill: with each layer's "
                         "context K/V projections (compiled), with all of them in one GEMM as the "
-                        "sampler runs it (packed), or that with inductor's GEMM autotuning "
-                        "(autotune); repeatable")
+                        "sampler runs it (packed), that with the action expert on a second CUDA "
+                        "stream (streams, policy/prefill.py), or packed with inductor's GEMM "
+                        "autotuning (autotune); repeatable")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if not torch.cuda.is_available():
@@ -107,7 +110,8 @@ def main(argv=None) -> int:
         print(json.dumps(out["compiled"]), flush=True)
     for kind in a.prefill:
         out.setdefault("prefill", {})[kind] = _prefill(model, counts, lat, ids, tmask, state,
-                                                       sv, model.action_tokens(H), kind, a.iters)
+                                                       sv, model.action_tokens(H), kind, a.iters,
+                                                       cache)
         print(json.dumps({"prefill": kind, **{k: v for k, v in out["prefill"][kind].items()
                                                if k != "profile"}}), flush=True)
         dump()
@@ -118,24 +122,35 @@ def main(argv=None) -> int:
     return 0
 
 
-def _prefill(model, counts, lat, ids, tmask, state, sv, reserve, kind, iters):
-    """The static-KV prefill compiled as one graph with PDL (``packed``: the context K/V of all
-    layers in one GEMM, as the sampler's compiled CUDA-graph modes run it; ``autotune``: that plus
-    inductor's GEMM autotuning), replayed in a CUDA graph: median ms, compile seconds and the
-    kernel table of one replay."""
+def _prefill(model, counts, lat, ids, tmask, state, sv, reserve, kind, iters, ref):
+    """The static-KV prefill compiled with PDL (``compiled``: as one graph; ``packed``: with the
+    context K/V of all layers in one GEMM, as the sampler's compiled CUDA-graph modes run it;
+    ``streams``: that with the action expert on a second stream; ``autotune``: packed plus
+    inductor's GEMM autotuning), replayed in a CUDA graph: median ms, compile seconds, the largest
+    K/V difference to the eager prefill ``ref`` after a replay, and the kernel table of one."""
     opts = {"triton.enable_pdl": True}
     if kind == "autotune":
         opts.update(max_autotune_gemm=True, max_autotune_gemm_backends="ATEN,TRITON")
     ctx_kv = None if kind == "compiled" else model.pack_context_kv()
     t0 = time.perf_counter()
     try:
-        fn = torch.compile(model.prefill, dynamic=False, options=opts)
+        if kind == "streams":
+            from uniwam_policy.prefill import TwoStreamPrefill
+
+            fn = TwoStreamPrefill(model, options=opts)
+        else:
+            fn = torch.compile(model.prefill, dynamic=False, options=opts)
         call = lambda: fn(counts, lat, ids, tmask, state, sv, reserve=reserve,  # noqa: E731
                           ctx_kv=ctx_kv)
         med, best = bench._graph_ms(call, iters, 3)
-        g, _ = bench.capture_graph(call)
+        g, got = bench.capture_graph(call)
+        g.replay()
+        torch.cuda.synchronize()
+        n = ref.n_ctx  # the context slots (the steps timed before have written the action tail)
+        diff = max(float((b[:, :, :n].float() - a[:, :, :n].float()).abs().max())
+                   for a, b in zip(ref.k + ref.v, got.k + got.v, strict=True))
         return {"median_ms": med, "min_ms": best, "setup_s": time.perf_counter() - t0,
-                "profile": bench._profile(g.replay, top=24)}
+                "max_abs_diff_vs_eager_kv": diff, "profile": bench._profile(g.replay, top=24)}
     except Exception as e:  # report, don't hide
         return {"error": f"{type(e).__name__}: {str(e)[:300]}"}
 

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # On the device GPU machine: time the fused step's tile/launch options (benchmarks/fused_step.py,
-# with kernel profiles), the compiled prefill with and without the packed context K/V, then the
-# whole paper-preset sample (benchmarks/inference.py) with the fastest option set against the
-# fastest of 2026-12-21. Each part has its own time limit, so a slow compile loses only its part.
+# with kernel profiles); the compiled prefill on two streams, with the packed context K/V, and
+# with per-layer context K/V; then the whole paper-preset sample (benchmarks/inference.py) with
+# the fastest new option set, with and without the two-stream prefill, against the fastest set
+# of 2026-12-21. Each part has its own time limit, so a slow compile loses only its part.
 #   bash benchmarks/fused_sweep.sh OUTDIR
 set -u
 out=${1:?usage: fused_sweep.sh OUTDIR}
@@ -10,23 +11,22 @@ mkdir -p "$out"
 source scripts/device_env.sh
 nvidia-smi --query-gpu=name --format=csv,noheader
 all=fuse_attn=1,split_all=1,prefetch=2
-timeout "${FIRST_S:-200}" python3 benchmarks/fused_step.py --iters 30 --profile \
+timeout "${FIRST_S:-240}" python3 benchmarks/fused_step.py --iters 30 --profile \
   --blocks pdl=1 --blocks bn=64,atomic=1,pdl=1 --blocks bn=64,atomic=1,$all,pdl=1 \
-  --prefill compiled --prefill packed --out "$out/first.json"
-timeout "${SWEEP_S:-150}" python3 benchmarks/fused_step.py --iters 30 --profile \
-  --blocks prefetch=1,pdl=1 --blocks prefetch=2,pdl=1 --blocks split_all=1,pdl=1 \
-  --blocks fuse_attn=1,pdl=1 --blocks $all,pdl=1 --blocks bn=64,$all,pdl=1 --out "$out/sweep.json"
+  --prefill streams --prefill packed --prefill compiled --out "$out/first.json"
+timeout "${SWEEP_S:-110}" python3 benchmarks/fused_step.py --iters 30 --profile \
+  --blocks prefetch=2,pdl=1 --blocks split_all=1,pdl=1 --blocks fuse_attn=1,pdl=1 \
+  --blocks $all,pdl=1 --blocks bn=64,$all,pdl=1 --blocks prefetch=1,pdl=1 --out "$out/sweep.json"
 best=$(python3 - "$out"/first.json "$out"/sweep.json <<'PY'
 import json, os, sys
 rows = [r for f in sys.argv[1:] if os.path.exists(f) for r in json.load(open(f))["fused"]
-        if "median_ms" in r and r["max_abs_diff_vs_eager_step"] < 0.1
-        and r["blocks"] != "bn=64,atomic=1,pdl=1"]
+        if "median_ms" in r and r["max_abs_diff_vs_eager_step"] < 0.1]
 rows.sort(key=lambda r: r["median_ms"])
-print(",".join(i for i in rows[0]["blocks"].split(",") if i != "pdl=1") if rows else "")
+print(",".join(i for i in rows[0]["blocks"].split(",") if i != "pdl=1") if rows else "bn=64,atomic=1")
 PY
 )
-echo "best new spec: [$best]"
-modes="fused+cudagraph[bn=64,atomic=1]"
-[ -n "$best" ] && modes="$modes,fused+cudagraph[$best]"
-timeout "${CALL_S:-200}" python3 benchmarks/inference.py --presets paper --no-train --iters 20 \
-  --modes "$modes" --budget-s 150 --out "$out/call.json"
+echo "fastest step spec: [$best]"
+modes="fused+cudagraph[$best,streams=1],fused+cudagraph[bn=64,atomic=1]"
+[ "$best" != "bn=64,atomic=1" ] && modes="$modes,fused+cudagraph[$best]"
+timeout "${CALL_S:-230}" python3 benchmarks/inference.py --presets paper --no-train --iters 20 \
+  --modes "$modes" --budget-s 170 --out "$out/call.json"

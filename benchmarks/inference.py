@@ -163,14 +163,20 @@ def split_list(text: str) -> list[str]:
 
 
 def _sampler(model, tok, steps, mode, pdl):
-    """``mode`` may be ``fused+cudagraph[bk=64,bn=32]``: the fused mode with those tile sizes."""
+    """``mode`` may carry options in brackets: ``fused+cudagraph[bk=64,bn=32]``, the fused mode
+    with those tile sizes; ``streams=1`` among them (any compiled static-KV mode, e.g.
+    ``compilefull+cudagraph[streams=1]``), the two-stream prefill."""
     base, _, spec = mode.partition("[")
+    items = [i.strip() for i in spec.rstrip("]").split(",") if i.strip()]
+    streams = "streams=1" in items
+    tiles = [i for i in items if i not in ("streams=0", "streams=1")]
     blocks = None
-    if spec:
+    if tiles:
         from uniwam_policy.fused import Blocks
 
-        blocks = Blocks.from_spec(spec.rstrip("]"))
-    return ActionSampler(model, tok, steps, base, pdl=pdl, fused_blocks=blocks)
+        blocks = Blocks.from_spec(",".join(tiles))
+    return ActionSampler(model, tok, steps, base, pdl=pdl, fused_blocks=blocks,
+                         prefill_streams=streams)
 
 
 def latency_setup(preset, dev, dtype):

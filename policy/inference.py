@@ -28,6 +28,10 @@ them drains (in ``fused+cudagraph`` the fused step's kernels as well). Measured 
 to 35.4 ms, the same outputs. ``fused+cudagraph`` takes it to 29.2 ms, and to 26.5 ms with
 ``fused_blocks=fused.Blocks(bn=64, atomic=1)`` (``benchmarks/results/fused_H200.json``).
 
+``prefill_streams=True`` (compiled static-KV modes): the prefill runs each layer's action
+expert on a side CUDA stream beside the video expert (:mod:`.prefill`), a parallel branch of
+the captured graph.
+
 Static KV (``static_kv=True``, implied by the last five modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
 slots in place, instead of concatenating context and action keys anew in every layer and step.
@@ -89,7 +93,7 @@ def pdl_supported(device: torch.device) -> bool:
 class ActionSampler:
     def __init__(self, model: UniWAM, tokenizer, steps: int = 10, mode: str = "eager",
                  use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None,
-                 fused_blocks=None):
+                 fused_blocks=None, prefill_streams: bool = False):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         dev = next(model.parameters()).device
@@ -106,6 +110,9 @@ class ActionSampler:
             static_kv = mode in _STATIC_KV_MODES
         if static_kv and not use_cache:
             raise ValueError("static_kv=True needs use_cache=True")
+        if prefill_streams and mode not in _STATIC_KV_MODES:
+            raise ValueError(f"prefill_streams=True is for the compiled static-KV modes "
+                             f"{_STATIC_KV_MODES}, not {mode!r}")
         self.model, self.tokenizer, self.steps, self.mode = model, tokenizer, steps, mode
         self.use_cache, self.static_kv, self.pdl = use_cache, bool(static_kv), bool(pdl)
         self.attn_impl = "flex" if mode == "flex+cudagraph" else "sdpa"
@@ -124,7 +131,12 @@ class ActionSampler:
         elif mode in _STATIC_KV_MODES:  # whole prefill / step graphs (cross-layer fusion)
             opts = {"triton.enable_pdl": True} if self.pdl else {}
             self._encode = torch.compile(tokenizer.encode_current, dynamic=False, options=opts)
-            self._prefill = torch.compile(model.prefill, dynamic=False, options=opts)
+            if prefill_streams:  # the action expert's small kernels beside the video GEMMs
+                from .prefill import TwoStreamPrefill
+
+                self._prefill = TwoStreamPrefill(model, options=opts)
+            else:
+                self._prefill = torch.compile(model.prefill, dynamic=False, options=opts)
             # autotune only the step: its GEMMs are small (M = rows x H) and run 10x per call;
             # the prefill's are large and bandwidth-bound, where cuBLAS is already good
             if mode == "autotune+cudagraph":

@@ -757,6 +757,24 @@ class UniWAM(nn.Module):
             out.append([(kv[j], kv[j + 1]) for j in range(0, per, 2)])
         return out
 
+    def prefill_inputs(self, counts, lat_cur, text_ids, text_mask, state, state_valid,
+                       ctx_kv=None):
+        """What the prefill's first layer reads: ctx (B, Lc, text_dim) and ctx_mask
+        (B, 1, 1, Lc); xv (B, n_tok + n, Dv), V_t then the learnable video tokens; xa (B, n, Da),
+        the learnable action tokens, or None where n = 0; their adaLN bases mod_v / mod_a
+        (sigma 0); and with ``ctx_kv`` every layer's context K/V (:meth:`_layer_context_kv`),
+        else None."""
+        B = lat_cur.shape[0]
+        dev = lat_cur.device
+        n = self.cfg.model.n_learnable
+        ctx, ctx_mask = self.context(text_ids, text_mask, state, state_valid)
+        packed = None if ctx_kv is None else self._layer_context_kv(ctx, ctx_kv)
+        xv = torch.cat([self._embed_video(lat_cur, 0), self._learn(self.learn_video, counts)], 1)
+        xa = self._learn(self.learn_action, counts) if n else None  # (B, n, Da)
+        _, mod_v = self.video_time(torch.zeros(B, xv.shape[1], device=dev))
+        mod_a = self._action_time(torch.zeros(B, n, device=dev), counts)[1] if n else None
+        return ctx, ctx_mask, xv, xa, mod_v, mod_a, packed
+
     @torch.no_grad()
     def prefill(self, counts, lat_cur, text_ids, text_mask, state, state_valid,
                 reserve: int = 0, ctx_kv: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -767,16 +785,9 @@ class UniWAM(nn.Module):
         (static-KV mode, shapes fixed for CUDA graphs); ``action_step`` then writes there.
         ``ctx_kv``: the weights of :meth:`pack_context_kv`, to compute all layers' context K/V
         in one GEMM (the same values)."""
-        B = lat_cur.shape[0]
-        dev = lat_cur.device
-        n = self.cfg.model.n_learnable
-        ctx, ctx_mask = self.context(text_ids, text_mask, state, state_valid)
-        packed = None if ctx_kv is None else self._layer_context_kv(ctx, ctx_kv)
-        xv = torch.cat([self._embed_video(lat_cur, 0), self._learn(self.learn_video, counts)], 1)
-        xa = self._learn(self.learn_action, counts) if n else None  # (B, n, Da)
-        _, mod_v = self.video_time(torch.zeros(B, xv.shape[1], device=dev))
-        mod_a = self._action_time(torch.zeros(B, n, device=dev), counts)[1] if n else None
-        mask = self._mask(("prefill",), dev)
+        ctx, ctx_mask, xv, xa, mod_v, mod_a, packed = self.prefill_inputs(
+            counts, lat_cur, text_ids, text_mask, state, state_valid, ctx_kv)
+        mask = self._mask(("prefill",), lat_cur.device)
         rows = self._rows(counts)
         ks, vs, cks, cvs = [], [], [], []
         for i, layer in enumerate(self.layers):

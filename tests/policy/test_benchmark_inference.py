@@ -34,3 +34,25 @@ def test_lists_keep_a_tile_spec_whole(bench):
     assert bench.split_list("paper:fused+cudagraph[bn=64,atomic=1]/eager,small") == [
         "paper:fused+cudagraph[bn=64,atomic=1]/eager", "small"]
     assert bench.split_list("eager") == ["eager"]
+
+
+def test_mode_options_pick_tiles_and_the_two_stream_prefill(bench):
+    """``[streams=1]`` selects the two-stream prefill in any compiled static-KV mode; the other
+    bracket items are the fused step's tiles, refused where the fused step is not run."""
+    import torch
+    from uniwam_policy.config import get_preset
+    from uniwam_policy.model import UniWAM
+    from uniwam_policy.prefill import TwoStreamPrefill
+    from uniwam_policy.tokenizer import build_tokenizer
+
+    cfg = get_preset("tiny")
+    torch.manual_seed(0)
+    model, tok = UniWAM(cfg).eval(), build_tokenizer(cfg.tokenizer).eval()
+    smp = bench._sampler(model, tok, 2, "compilefull[streams=1]", None)
+    assert isinstance(smp._prefill, TwoStreamPrefill) and smp.mode == "compilefull"
+    assert not isinstance(bench._sampler(model, tok, 2, "compilefull", None)._prefill,
+                          TwoStreamPrefill)
+    with pytest.raises(ValueError, match="fused_blocks is for mode 'fused\\+cudagraph'"):
+        bench._sampler(model, tok, 2, "compilefull[streams=1,bn=64]", None)
+    with pytest.raises(ValueError, match="prefill_streams=True .*not 'eager'"):
+        bench._sampler(model, tok, 2, "eager[streams=1]", None)
