@@ -107,9 +107,11 @@ class TwoStreamPrefill:
 
         Nv = xv.shape[1]
         ks, vs, cks, cvs = [], [], [], []
-        # Tensors one stream made and the other read stay referenced until the final join, so
-        # the caching allocator cannot hand their blocks to new work while a read is pending.
-        hold = []
+        # Tensors one stream made and the other read (the first xa, each layer's o, the side's
+        # q/k/v) stay referenced until the final join: the caching allocator reuses a freed
+        # block for its own stream's next tensor, which could be written while the other
+        # stream's read of the old one is still pending.
+        hold = [xa]
         wait(side, main)  # the inputs above
         last = len(m.layers) - 1
         for i, layer in enumerate(m.layers):
