@@ -469,12 +469,14 @@ class _Workspace:
 
 @dataclass(frozen=True)
 class _Launch:
-    """One GEMM's launch shape: output tiles along N and M, K splits, K per split."""
+    """One GEMM's launch shape: output tiles along N and M, K splits, K per split, and the
+    output's width (the fp32 partials of a split GEMM take ``split x cols`` floats a row)."""
 
     n_tiles: int
     m_tiles: int
     split: int
     k_split: int
+    cols: int
 
 
 class _Prefetches:
@@ -532,16 +534,19 @@ class FusedActionStep:
     def _bm(self, M: int) -> int:
         return min(self.blocks.bm, _pow2(M))
 
-    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool, rounded: bool) -> _Launch:
+    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool, rounded: bool,
+               cols: int | None = None) -> _Launch:
         """Tiles of (M, N) and K splits: split until tiles x splits reaches about
-        ``target_ctas`` (residual GEMMs: at most that many, ``rounded``: the nearest)."""
+        ``target_ctas`` (residual GEMMs: at most that many, ``rounded``: the nearest). ``cols``:
+        the output's width where the tiles span more (QKV: N rounds each head up to a power
+        of two)."""
         bl = self.blocks
         tiles = triton.cdiv(N, bn) * triton.cdiv(M, self._bm(M))
         want = round(bl.target_ctas / tiles) if rounded else bl.target_ctas // tiles
         split = max(1, min(want, triton.cdiv(K, bl.bk))) if split_k else 1
         k_split = triton.cdiv(triton.cdiv(K, split), bl.bk) * bl.bk
         return _Launch(triton.cdiv(N, bn), triton.cdiv(M, self._bm(M)),
-                       triton.cdiv(K, k_split), k_split)
+                       triton.cdiv(K, k_split), k_split, N if cols is None else cols)
 
     def _plan(self, M: int) -> dict[str, _Launch]:
         """Launch shape of each GEMM of a layer at M token rows."""
@@ -552,7 +557,7 @@ class FusedActionStep:
             self._plans[M] = {
                 # one program per head of q, k and v: tiles of pow2(head_dim) columns each
                 "qkv": self._shape(M, 3 * m.heads * _pow2(m.head_dim), D, _pow2(m.head_dim), up,
-                                   True),
+                                   True, cols=3 * A),
                 "cq": self._shape(M, A, D, bl.bn, up, True),
                 "up": self._shape(M, F, D, bl.bn, up, True),
                 "o": self._shape(M, D, A, bl.bn, True, False),
@@ -564,13 +569,10 @@ class FusedActionStep:
     def _workspace(self, M: int, dtype: torch.dtype, dev: torch.device) -> _Workspace:
         key = (M, dtype, str(dev))
         if key not in self._ws:
-            m = self.m
-            A, D, F = m.heads * m.head_dim, m.action_dim, m.action_ffn
-            N = {"qkv": 3 * A, "cq": A, "up": F, "o": D, "co": D, "down": D}
-            split = {k: s for k, s in self._plan(M).items() if s.split > 1}
-            floats = max([s.split * N[k] for k, s in split.items()], default=1)
-            tiles = max([s.n_tiles * s.m_tiles for s in split.values()], default=1)
-            self._ws[key] = _Workspace(M, m, dtype, dev, floats, tiles)
+            split = [s for s in self._plan(M).values() if s.split > 1]
+            floats = max([s.split * s.cols for s in split], default=1)
+            tiles = max([s.n_tiles * s.m_tiles for s in split], default=1)
+            self._ws[key] = _Workspace(M, self.m, dtype, dev, floats, tiles)
         return self._ws[key]
 
     # --- kernels ------------------------------------------------------------------------------
