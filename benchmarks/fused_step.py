@@ -36,7 +36,8 @@ def main(argv=None) -> int:
     p.add_argument("--preset", default="paper", help="paper, paper-noax, small, ...")
     p.add_argument("--blocks", action="append", default=None, metavar="SPEC",
                    help='fused.Blocks fields, e.g. "bn=32,num_stages=3", plus pdl=1 for '
-                        'programmatic dependent launch (repeatable; "" = defaults)')
+                        'programmatic dependent launch and io=0 for the step\'s input/output '
+                        'work uncompiled (repeatable; "" = defaults)')
     p.add_argument("--iters", type=int, default=50)
     p.add_argument("--profile", action="store_true", help="kernel table of each spec's step")
     p.add_argument("--compiled", action="store_true", help="also time the compiled step")
@@ -53,11 +54,13 @@ def main(argv=None) -> int:
         raise SystemExit("benchmarks/fused_step.py needs a CUDA GPU")
     torch.set_grad_enabled(False)  # inference only (the graphs capture no autograd state)
     specs = a.blocks if a.blocks is not None else [""]
-    # all parsed before the slow setup; "pdl=1" in a spec is the launch option, not a tile size
+    # all parsed before the slow setup; "pdl=1" / "io=0" in a spec are the step's launch and
+    # compile options, not tile sizes
     items = [[i.strip() for i in s.split(",")] for s in specs]
     pdls = ["pdl=1" in it for it in items]
-    blocks = [Blocks.from_spec(",".join(i for i in it if i not in ("pdl=0", "pdl=1")))
-              for it in items]
+    ios = ["io=0" not in it for it in items]
+    options = ("pdl=0", "pdl=1", "io=0", "io=1")
+    blocks = [Blocks.from_spec(",".join(i for i in it if i not in options)) for it in items]
     dev = torch.device("cuda")
     cfg, model, tok, counts, frame, ids, tmask, state, sv, x = bench.latency_setup(
         a.preset, dev, torch.bfloat16)  # the inputs benchmarks/inference.py times
@@ -87,10 +90,10 @@ def main(argv=None) -> int:
             diff = max(float((got[s].float() - ref[s].float()).abs().max()) for s in ref)
             return bench._graph_ms(lambda: step(cache, x, sig), a.iters, 5), diff
 
-    for spec, bl, pdl in zip(specs, blocks, pdls, strict=True):
-        row = {"blocks": spec, "resolved": {**bl.__dict__, "pdl": pdl}}
+    for spec, bl, pdl, io in zip(specs, blocks, pdls, ios, strict=True):
+        row = {"blocks": spec, "resolved": {**bl.__dict__, "pdl": pdl, "compile_io": io}}
         try:
-            step = FusedActionStep(model, bl, pdl=pdl)
+            step = FusedActionStep(model, bl, pdl=pdl, compile_io=io)
             (med, best), diff = timed(step)
             row.update(median_ms=med, min_ms=best, max_abs_diff_vs_eager_step=diff)
             if a.profile:

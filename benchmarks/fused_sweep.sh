@@ -13,6 +13,7 @@ nvidia-smi --query-gpu=name --format=csv,noheader
 all=fuse_attn=1,split_all=1,prefetch=2
 timeout "${FIRST_S:-240}" python3 benchmarks/fused_step.py --iters 30 --profile \
   --blocks pdl=1 --blocks bn=64,atomic=1,pdl=1 --blocks bn=64,atomic=1,$all,pdl=1 \
+  --blocks bn=64,atomic=1,pdl=1,io=0 \
   --prefill streams --prefill packed --prefill compiled --out "$out/first.json"
 timeout "${SWEEP_S:-110}" python3 benchmarks/fused_step.py --iters 30 --profile \
   --blocks prefetch=2,pdl=1 --blocks split_all=1,pdl=1 --blocks fuse_attn=1,pdl=1 \
@@ -22,7 +23,8 @@ import json, os, sys
 rows = [r for f in sys.argv[1:] if os.path.exists(f) for r in json.load(open(f))["fused"]
         if "median_ms" in r and r["max_abs_diff_vs_eager_step"] < 0.1]
 rows.sort(key=lambda r: r["median_ms"])
-print(",".join(i for i in rows[0]["blocks"].split(",") if i != "pdl=1") if rows else "bn=64,atomic=1")
+print(",".join(i for i in rows[0]["blocks"].split(",") if i not in ("pdl=1", "io=0", "io=1"))
+      if rows else "bn=64,atomic=1")
 PY
 )
 echo "fastest step spec: [$best]"

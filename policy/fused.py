@@ -502,7 +502,8 @@ class FusedActionStep:
     run as the Triton kernels above. Call it as ``step(cache, actions, act_sigma)``; it returns
     {stream: velocity (B_s, H, dim_s)} like the model's method and writes the same cache slots."""
 
-    def __init__(self, model, blocks: Blocks | None = None, pdl: bool = False):
+    def __init__(self, model, blocks: Blocks | None = None, pdl: bool = False,
+                 compile_io: bool = False):
         if triton is None:
             raise ImportError("FusedActionStep needs the `triton` package (pip install triton)")
         if model.arch != "mixed":
@@ -529,6 +530,31 @@ class FusedActionStep:
         self._launch = {"PDL": self.pdl, **({"launch_pdl": True} if self.pdl else {})}
         self._ws: dict = {}
         self._plans: dict = {}
+        # the step's input (action encoders, time MLP and modulation) and output (norm, heads)
+        # work is some 40 small eager kernels; compiled, inductor fuses them into a few
+        self._inputs, self._outputs = self._step_inputs, self._step_outputs
+        if compile_io:
+            opts = {"triton.enable_pdl": True} if self.pdl else None
+            self._inputs = torch.compile(self._step_inputs, dynamic=False, options=opts)
+            self._outputs = torch.compile(self._step_outputs, dynamic=False, options=opts)
+
+    def _step_inputs(self, actions, act_sigma, counts, ctx_mask, cross: bool):
+        """-> x (M, D) fp32 residual stream, mod (M, 6 D) adaLN bases (columns c * D +
+        channel), emb_a (B, Na, D) time embedding, kmask (B, Lc) int8 cross-attention key mask
+        (None without cross-attention), M = B x Na action token rows."""
+        model = self.model
+        xa = model._encode_actions(actions, counts)  # (B, Na, D)
+        B, Na, D = xa.shape
+        emb_a, mod_a = model._action_time(model._tok_sigma(act_sigma), counts)  # (B, Na, 6, D)
+        mod = mod_a.reshape(B * Na, 6 * D).contiguous()
+        x = xa.reshape(B * Na, D).to(torch.float32, copy=True)
+        kmask = ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
+        return x, mod, emb_a, kmask
+
+    def _step_outputs(self, x, emb_a, counts):
+        """x (M, D) fp32 after the last layer -> {stream: velocity (B_s, H, dim_s)}."""
+        B, Na, D = emb_a.shape
+        return self.model._decode_actions(x.view(B, Na, D).to(emb_a.dtype), emb_a, counts)
 
     # --- launch shapes ----------------------------------------------------------------------
     def _bm(self, M: int) -> int:
@@ -663,8 +689,9 @@ class FusedActionStep:
             raise ValueError("FusedActionStep needs a static-KV cache: prefill(..., reserve=Na)")
         model = self.model
         counts = cache.counts
-        xa = model._encode_actions(actions, counts)  # (B, Na, D)
-        B, Na, D = xa.shape
+        x, mod, emb_a, kmask = self._inputs(actions, act_sigma, counts, cache.ctx_mask,
+                                            cache.ck[0] is not None)
+        B, Na, D = emb_a.shape
         M, n_ctx = B * Na, cache.n_ctx
         if cache.k[0].shape[2] != n_ctx + Na:
             raise ValueError(f"static KV cache has {cache.k[0].shape[2] - n_ctx} action slots, "
@@ -672,12 +699,8 @@ class FusedActionStep:
         caches = [*cache.k, *cache.v, *(t for t in cache.ck + cache.cv if t is not None)]
         if any(t.stride(-1) != 1 for t in caches):  # the kernels step the head dim by 1
             raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
-        emb_a, mod_a = model._action_time(model._tok_sigma(act_sigma), counts)  # (B, Na, 6, D)
-        mod = mod_a.reshape(M, 6 * D).contiguous()  # columns: c * D + channel
-        x = xa.reshape(M, D).to(torch.float32, copy=True)  # (M, D) fp32 residual stream
-        ws = self._workspace(M, xa.dtype, xa.device)
+        ws = self._workspace(M, emb_a.dtype, x.device)
         plan, bl = self._plan(M), self.blocks
-        kmask = cache.ctx_mask.reshape(B, -1).to(torch.int8) if cache.ck[0] is not None else None
         pf = _Prefetches([lin.weight for layer in model.layers for lin in _gemms(layer.action)],
                          self.blocks.prefetch)
         fuse_self, fuse_cross = self._fusable(M), self._fusable(M, bl.bn)
@@ -704,7 +727,7 @@ class FusedActionStep:
             self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, pf)
             self._matmul(ws.h, ex.ffn[0], ws.f, True, ws, plan["up"], pf)
             self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"], pf)
-        return model._decode_actions(x.view(B, Na, D).to(xa.dtype), emb_a, counts)
+        return self._outputs(x, emb_a, counts)
 
 
 def _gemms(ex) -> list:

@@ -146,7 +146,7 @@ class ActionSampler:
             if mode == "fused+cudagraph":
                 from .fused import FusedActionStep
 
-                self._step = FusedActionStep(model, fused_blocks, pdl=self.pdl)
+                self._step = FusedActionStep(model, fused_blocks, pdl=self.pdl, compile_io=True)
             else:
                 self._step = torch.compile(model.action_step, dynamic=False, options=opts)
         self._graphs: dict = {}

@@ -70,13 +70,14 @@ def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool 
 
 @torch.no_grad()
 def check_euler() -> None:
-    """The sampler loop (prefix re-imposed each step) over the fused step equals the eager one."""
+    """The sampler loop (prefix re-imposed each step) over the fused step equals the eager one;
+    the step's input and output work compiled by inductor, as the sampler runs it."""
     cfg, m, inp, args = _setup()
     H = cfg.model.horizon
     ref_cache, cache = m.prefill(**args, reserve=H), m.prefill(**args, reserve=H)
     noise = {s: torch.randn_like(v) for s, v in inp["actions"].items()}
     prefix = {s: torch.randn_like(v) for s, v in noise.items()}
-    step = FusedActionStep(m)
+    step = FusedActionStep(m, compile_io=True)
     a = euler_sample(lambda x, sg: m.action_step(ref_cache, x, sg), noise, 3, prefix=prefix,
                      prefix_len=2)
     b = euler_sample(lambda x, sg: step(cache, x, sg), noise, 3, prefix=prefix, prefix_len=2)
