@@ -164,11 +164,12 @@ def split_list(text: str) -> list[str]:
 
 def _sampler(model, tok, steps, mode, pdl):
     """``mode`` may carry options in brackets: ``fused+cudagraph[bk=64,bn=32]``, the fused mode
-    with those tile sizes; ``streams=1`` among them (any compiled static-KV mode, e.g.
-    ``compilefull+cudagraph[streams=1]``), the two-stream prefill."""
+    with those tile sizes; ``streams=1`` / ``streams=0`` among them (any compiled static-KV
+    mode, e.g. ``compilefull+cudagraph[streams=0]``), the two-stream prefill on / off (default:
+    the sampler's, on in the CUDA-graph modes on a GPU)."""
     base, _, spec = mode.partition("[")
     items = [i.strip() for i in spec.rstrip("]").split(",") if i.strip()]
-    streams = "streams=1" in items
+    streams = True if "streams=1" in items else (False if "streams=0" in items else None)
     tiles = [i for i in items if i not in ("streams=0", "streams=1")]
     blocks = None
     if tiles:

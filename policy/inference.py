@@ -28,9 +28,11 @@ them drains (in ``fused+cudagraph`` the fused step's kernels as well). Measured 
 to 35.4 ms, the same outputs. ``fused+cudagraph`` takes it to 29.2 ms, and to 26.5 ms with
 ``fused_blocks=fused.Blocks(bn=64, atomic=1)`` (``benchmarks/results/fused_H200.json``).
 
-``prefill_streams=True`` (compiled static-KV modes): the prefill runs each layer's action
-expert on a side CUDA stream beside the video expert (:mod:`.prefill`), a parallel branch of
-the captured graph.
+``prefill_streams`` (compiled static-KV modes; default on in the CUDA-graph ones on a GPU, for
+every arch but "separate"): the prefill runs each layer's action expert on a side CUDA stream
+beside the video expert (:mod:`.prefill`), a parallel branch of the captured graph. Measured on
+an H100 (2026-12-22, ``benchmarks/results/fused_H100.json``): the paper preset's prefill from
+9.26 to 8.18 ms, its whole ``fused+cudagraph[bn=64,atomic=1]`` call from 27.71 to 26.74 ms.
 
 Static KV (``static_kv=True``, implied by the last five modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
@@ -93,7 +95,7 @@ def pdl_supported(device: torch.device) -> bool:
 class ActionSampler:
     def __init__(self, model: UniWAM, tokenizer, steps: int = 10, mode: str = "eager",
                  use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None,
-                 fused_blocks=None, prefill_streams: bool = False):
+                 fused_blocks=None, prefill_streams: bool | None = None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         dev = next(model.parameters()).device
@@ -113,6 +115,11 @@ class ActionSampler:
         if prefill_streams and mode not in _STATIC_KV_MODES:
             raise ValueError(f"prefill_streams=True is for the compiled static-KV modes "
                              f"{_STATIC_KV_MODES}, not {mode!r}")
+        if prefill_streams is None:  # on where it was measured to help: CUDA graphs on a GPU
+            prefill_streams = (mode in _STATIC_KV_MODES and "cudagraph" in mode
+                               and dev.type == "cuda" and model.arch != "separate"
+                               and model.cfg.model.n_learnable > 0)
+        self.prefill_streams = bool(prefill_streams)
         self.model, self.tokenizer, self.steps, self.mode = model, tokenizer, steps, mode
         self.use_cache, self.static_kv, self.pdl = use_cache, bool(static_kv), bool(pdl)
         self.attn_impl = "flex" if mode == "flex+cudagraph" else "sdpa"

@@ -50,8 +50,10 @@ def test_mode_options_pick_tiles_and_the_two_stream_prefill(bench):
     model, tok = UniWAM(cfg).eval(), build_tokenizer(cfg.tokenizer).eval()
     smp = bench._sampler(model, tok, 2, "compilefull[streams=1]", None)
     assert isinstance(smp._prefill, TwoStreamPrefill) and smp.mode == "compilefull"
+    # on CPU the default is off: no second stream to overlap with
     assert not isinstance(bench._sampler(model, tok, 2, "compilefull", None)._prefill,
                           TwoStreamPrefill)
+    assert not bench._sampler(model, tok, 2, "compilefull[streams=0]", None).prefill_streams
     with pytest.raises(ValueError, match="fused_blocks is for mode 'fused\\+cudagraph'"):
         bench._sampler(model, tok, 2, "compilefull[streams=1,bn=64]", None)
     with pytest.raises(ValueError, match="prefill_streams=True .*not 'eager'"):
