@@ -22,10 +22,12 @@ that arrives last at the tile's counter sums the partials in split order and run
 adds each split into the residual with fp32 atomics: 12 % faster a step, but the order of the
 adds, and so the last bits, change from run to run.
 
-Options, off by default (``Blocks``): ``split_all`` splits K in the QKV and up-projection GEMMs
-too; ``fuse_attn`` runs each head's attention in the tail of the GEMM that produces its q (the
-last of the head's tiles to finish), where all rows fit one row tile; ``prefetch`` starts every
-kernel with L2 prefetches of the next GEMM's weights.
+Options, off (``Blocks``; each measured slower on an H100, 2026-12-22,
+``benchmarks/results/fused_H100.json``): ``split_all`` splits K in the QKV and up-projection
+GEMMs too (2.36 against 2.06 ms a step); ``fuse_attn`` runs each head's attention in the tail of
+the GEMM that produces its q (the last of the head's tiles to finish), where all rows fit one row
+tile (2.50 ms); ``prefetch`` starts every kernel with L2 prefetches of the next GEMM's weights
+(2.13 ms by line, 2.52 ms bulk).
 
 A first version fused each LayerNorm into the next GEMM's prologue (8 kernels a layer). It was
 slower (3.3 ms a step): every GEMM program re-read the fp32 rows and both modulation rows of

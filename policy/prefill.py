@@ -16,6 +16,10 @@ branches. It returns the cache of :meth:`UniWAM.prefill` with ``reserve`` / ``ct
 same values (off CUDA the phases run one after another, which the tests compare). Each phase
 is one compiled function shared by all layers (``compile=True``), so inductor still fuses each
 phase's elementwise work, but no longer across layer boundaries as the whole-graph prefill does.
+
+Measured on an H100 (2026-12-22, ``benchmarks/results/fused_H100.json``): the paper preset's
+prefill 8.18 against 9.26 ms for the whole-graph one; ``ActionSampler`` uses it by default in the
+CUDA-graph static-KV modes on a GPU.
 """
 
 from __future__ import annotations
