@@ -2,8 +2,8 @@
 # On the device GPU machine: time the fused step's tile/launch options (benchmarks/fused_step.py,
 # with kernel profiles); the compiled prefill on two streams, with the packed context K/V, and
 # with per-layer context K/V; then the whole paper-preset sample (benchmarks/inference.py) with
-# the fastest new option set, with and without the two-stream prefill, against the fastest set
-# of 2026-12-21. Each part has its own time limit, so a slow compile loses only its part.
+# the fastest option set with and without the two-stream prefill (the default since 2026-12-22),
+# and the fastest set of 2026-12-21 without it. Each part has its own time limit, so a slow compile loses only its part.
 #   bash benchmarks/fused_sweep.sh OUTDIR
 set -u
 out=${1:?usage: fused_sweep.sh OUTDIR}
@@ -28,7 +28,7 @@ print(",".join(i for i in rows[0]["blocks"].split(",") if i not in ("pdl=1", "io
 PY
 )
 echo "fastest step spec: [$best]"
-modes="fused+cudagraph[$best,streams=1],fused+cudagraph[bn=64,atomic=1]"
-[ "$best" != "bn=64,atomic=1" ] && modes="$modes,fused+cudagraph[$best]"
+modes="fused+cudagraph[$best,streams=1],fused+cudagraph[bn=64,atomic=1,streams=0]"
+[ "$best" != "bn=64,atomic=1" ] && modes="$modes,fused+cudagraph[$best,streams=0]"
 timeout "${CALL_S:-230}" python3 benchmarks/inference.py --presets paper --no-train --iters 20 \
   --modes "$modes" --budget-s 170 --out "$out/call.json"
