@@ -3,7 +3,8 @@
 # with kernel profiles); the compiled prefill on two streams, with the packed context K/V, and
 # with per-layer context K/V; then the whole paper-preset sample (benchmarks/inference.py) with
 # the fastest option set with and without the two-stream prefill (the default since 2026-12-22),
-# and the fastest set of 2026-12-21 without it. Each part has its own time limit, so a slow compile loses only its part.
+# and the fastest set of 2026-12-21 without it. Each part has its own time limit, so a slow
+# compile loses only its part.
 #   bash benchmarks/fused_sweep.sh OUTDIR
 set -u
 out=${1:?usage: fused_sweep.sh OUTDIR}
