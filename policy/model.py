@@ -61,7 +61,7 @@ from .config import (
 from .text import TextEncoder
 
 __all__ = ["UniWAM", "build_mask", "TokenType", "STREAM_DIMS", "KVCache", "pack_order",
-           "ActionLayout", "action_layout", "ATTENTION_IMPLS", "attention"]
+           "ActionLayout", "action_layout", "ATTENTION_IMPLS", "attention", "with_action_slots"]
 
 # Widths of the default configuration (``action_layout(cfg)`` gives those of any config).
 STREAM_DIMS = {"nav": NAV_ACT_DIM + NAV_AUX_DIM, "manip": MANIP_ACT_DIM + MANIP_AUX_DIM}
@@ -297,6 +297,15 @@ class _Expert(nn.Module):
 
     def ctx_kv(self, ctx: torch.Tensor):
         return self.heads_split(self.ck(ctx)), self.heads_split(self.cv(ctx))  # (B, h, Lc, hd)
+
+
+def with_action_slots(k: torch.Tensor, v: torch.Tensor, reserve: int):
+    """A layer's context K/V (B, h, Nc, hd) -> (B, h, Nc + reserve, hd) with the tail zeroed:
+    the static-KV buffers whose action slots each step overwrites (unchanged for 0)."""
+    if not reserve:
+        return k, v
+    tail = k.new_zeros(*k.shape[:2], reserve, k.shape[3])
+    return torch.cat([k, tail], 2), torch.cat([v, tail], 2)
 
 
 @dataclass
@@ -798,9 +807,7 @@ class UniWAM(nn.Module):
                 cka = layer.action_ctx_kv(ctx, rows)
             xv, xa, k, v = layer(xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, ctx_a_kv=cka,
                                  rows=rows, ctx_v_kv=ckv)
-            if reserve:  # (B, h, Nc, hd) -> (B, h, Nc + reserve, hd), tail zeroed
-                tail = k.new_zeros(*k.shape[:2], reserve, k.shape[3])
-                k, v = torch.cat([k, tail], 2), torch.cat([v, tail], 2)
+            k, v = with_action_slots(k, v, reserve)
             ks.append(k)
             vs.append(v)
             cks.append(None if cka is None else cka[0])

@@ -28,7 +28,7 @@ import contextlib
 
 import torch
 
-from .model import KVCache, MoTLayer, UniWAM, attention
+from .model import KVCache, MoTLayer, UniWAM, attention, with_action_slots
 
 __all__ = ["TwoStreamPrefill"]
 
@@ -48,15 +48,7 @@ def _joint_attention(layer: MoTLayer, q_v, k_v, v_v, q_a, k_a, v_a, mask, reserv
     k = torch.cat([k_v, k_a], 2)  # (B, h, Nc, hd)
     v = torch.cat([v_v, v_a], 2)
     o = attention(torch.cat([q_v, q_a], 2), k, v, mask, layer.attn_impl) if attend else None
-    if reserve:
-        tail = k.new_zeros(*k.shape[:2], reserve, k.shape[3])
-        k, v = torch.cat([k, tail], 2), torch.cat([v, tail], 2)
-    return o, k, v
-
-
-def _expert_out(layer: MoTLayer, ex, x, o, mods, ck, cv, ctx_mask):
-    """Output projection, cross-attention and FFN of one expert (``MoTLayer._post``)."""
-    return layer._post(ex, x, o, mods, ck, cv, ctx_mask)
+    return (o, *with_action_slots(k, v, reserve))
 
 
 class TwoStreamPrefill:
@@ -75,7 +67,8 @@ class TwoStreamPrefill:
             raise ValueError("TwoStreamPrefill needs learnable action tokens (n_learnable > 0): "
                              "without them the prefill has no action expert work to overlap")
         self.model = model
-        fns = (model.prefill_inputs, _expert_qkv, _joint_attention, _expert_out)
+        # the experts' outputs (o, cross-attention, FFN) are MoTLayer._post, taking the layer
+        fns = (model.prefill_inputs, _expert_qkv, _joint_attention, MoTLayer._post)
         if compile:
             fns = tuple(torch.compile(f, dynamic=False, options=options) for f in fns)
         self._inputs, self._qkv, self._attend, self._out = fns
