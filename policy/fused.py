@@ -73,7 +73,9 @@ class Blocks:
     num_stages: int = 4
     atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
     split_all: int = 0  # 1: the QKV and up-projection GEMMs split K as well (deterministic sum)
-    prefetch: int = 0  # L2 prefetch of the next GEMM's weights: 0 off, 1 by line, 2 bulk (sm90)
+    # L2 prefetch before the PDL wait: 0 off; the next GEMM's weights 1 by line, 2 bulk (sm90);
+    # 3: each program's own operands (its weight slice; an attention program's keys / values)
+    prefetch: int = 0
     fuse_attn: int = 0  # 1: attention in the QKV / cross-q GEMM's tail (all rows in one tile)
 
     @classmethod
@@ -94,7 +96,7 @@ class Blocks:
             v = getattr(self, name)
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2)),
+        for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2, 3)),
                             ("fuse_attn", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
@@ -142,15 +144,48 @@ if triton is not None:
                     "cp.async.bulk.prefetch.L2.global [$1], $2;\n\tmov.u32 $0, 0;", "=r,l,r",
                     [at, size], dtype=tl.int32, is_pure=False, pack=1)
             else:
-                tl.inline_asm_elementwise("prefetch.global.L2 [$1];\n\tmov.u32 $0, 0;", "=r,l",
-                                          [at], dtype=tl.int32, is_pure=False, pack=1)
+                _prefetch_at(at)
+
+    @triton.jit
+    def _prefetch_at(at):
+        """One ``prefetch.global.L2`` of the 128-byte line holding each address in ``at``."""
+        tl.inline_asm_elementwise("prefetch.global.L2 [$1];\n\tmov.u32 $0, 0;", "=r,l", [at],
+                                  dtype=tl.int32, is_pure=False, pack=1)
+
+    @triton.jit
+    def _weight_lines(rows, row_ok, K, k_lo, k_hi, EPL: tl.constexpr, LINES: tl.constexpr):
+        """Element offsets of the 128-byte lines (EPL elements each) that hold W[rows, k_lo:k_hi]
+        of a row-major (N, K) weight -> (offsets (R, LINES), live (R, LINES))."""
+        k = k_lo + tl.arange(0, LINES) * EPL
+        live = row_ok[:, None] & (k[None, :] < tl.minimum(k_hi, K))
+        return rows[:, None] * K + k[None, :], live
+
+    @triton.jit
+    def _kv_lines(head, Nk, skn, HD: tl.constexpr, EPL: tl.constexpr, KEYS: tl.constexpr,
+                  LPK: tl.constexpr):
+        """Element offsets of the lines holding keys 0..Nk of one (batch row, head) of a K or V
+        cache (``head``: its first element, ``skn``: the key stride) -> (offsets (KEYS, LPK),
+        live (KEYS, LPK))."""
+        key = tl.arange(0, KEYS)
+        d = tl.arange(0, LPK) * EPL
+        live = (key[:, None] < Nk) & (d[None, :] < HD)
+        return head + key[:, None] * skn + d[None, :], live
+
+    @triton.jit
+    def _prefetch_own(w_ptr, rows, row_ok, K, k_lo, k_hi, EPL: tl.constexpr,
+                      LINES: tl.constexpr):
+        """Prefetch 3: this GEMM program's weight slice W[rows, k_lo:k_hi] into L2. It runs
+        before the PDL wait: the weights do not depend on the kernel before, so they stream
+        from HBM while that kernel still runs and the K loop after the wait reads L2."""
+        offs, live = _weight_lines(rows, row_ok, K, k_lo, k_hi, EPL, LINES)
+        _prefetch_at(w_ptr + tl.where(live, offs, 0))
 
     @triton.jit
     def _enter(pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
         """Every kernel's start: prefetch the next GEMM's weights (independent of the kernel
         before, so before the wait); with programmatic dependent launch, wait for the kernel
         before this one to finish (its writes visible), then let the next one launch."""
-        _prefetch_l2(pf_ptr, pf_bytes, PREFETCH)
+        _prefetch_l2(pf_ptr, pf_bytes, PREFETCH)  # 1, 2 (3 is the kernels' own, before this)
         if PDL:
             tl.extra.cuda.gdc_wait()
             tl.extra.cuda.gdc_launch_dependents()
@@ -224,17 +259,20 @@ if triton is not None:
                        PREFETCH: tl.constexpr, PDL: tl.constexpr, ATTN: tl.constexpr = False,
                        KMASK: tl.constexpr = False, HPT: tl.constexpr = 1,
                        TPH: tl.constexpr = 1, HD: tl.constexpr = 16, BQ: tl.constexpr = 16,
-                       BD: tl.constexpr = 16, BKV: tl.constexpr = 16):
+                       BD: tl.constexpr = 16, BKV: tl.constexpr = 16,
+                       PF_LINES: tl.constexpr = 1, EPL: tl.constexpr = 64):
         """out (M, N) = [GELU](a @ W^T + b); split-K over axis 2 (deterministic sum). ATTN: out
         is the cross-attention's q (N = heads * HD), and the last tile of each head runs that
         head's attention over k / v into o (:func:`_attend_when_done`)."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         offs_n = pid_n * BN + tl.arange(0, BN)
         offs_m = pid_m * BM + tl.arange(0, BM)
         n_ok = offs_n < N
         k_lo = tl.program_id(2) * k_split
+        if PREFETCH == 3:
+            _prefetch_own(w_ptr, offs_n, n_ok, K, k_lo, k_lo + k_split, EPL, PF_LINES)
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, k_lo,
                         k_lo + k_split, BM, BN, BK)
         last = True
@@ -262,13 +300,13 @@ if triton is not None:
                     HD: tl.constexpr, SPLIT: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
                     BK: tl.constexpr, pf_ptr, pf_bytes, PREFETCH: tl.constexpr,
                     PDL: tl.constexpr, ATTN: tl.constexpr = False, CAUSAL: tl.constexpr = False,
-                    BQ: tl.constexpr = 16, BKV: tl.constexpr = 16):
+                    BQ: tl.constexpr = 16, BKV: tl.constexpr = 16,
+                    PF_LINES: tl.constexpr = 1, EPL: tl.constexpr = 64):
         """QKV projection. Program (t, m-tile, split): head t % heads of q, k or v (t // heads),
         with bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j]
         for row m = b * Na + j. Split-K over axis 2 (deterministic sum). ATTN: the last of a
         head's three tiles runs its self-attention over the cache into o (all M rows in one row
         tile; k / v caches with equal strides)."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         t = tl.program_id(0)
         pid_m = tl.program_id(1)
         offs_m = pid_m * BM + tl.arange(0, BM)
@@ -276,6 +314,9 @@ if triton is not None:
         dd = d < HD
         col = t * HD + d
         k_lo = tl.program_id(2) * k_split
+        if PREFETCH == 3:
+            _prefetch_own(w_ptr, col, dd, K, k_lo, k_lo + k_split, EPL, PF_LINES)
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, col, dd, M, K, k_lo, k_lo + k_split,
                         BM, BN, BK)
         last = True
@@ -350,17 +391,20 @@ if triton is not None:
                                 stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K, k_split,
                                 G: tl.constexpr, SPLIT: tl.constexpr, ATOMIC: tl.constexpr,
                                 BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
-                                pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
+                                pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr,
+                                PF_LINES: tl.constexpr = 1, EPL: tl.constexpr = 64):
         """x (M, N) fp32 += [gate *] (a @ W^T + b), a (M, K), W (N, K); split-K over axis 2.
         ATOMIC: each split adds its gated part into x with fp32 atomics (no partials, no
         reduction, but the order of the adds, so the last bits, vary from run to run)."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         pid_s = tl.program_id(2)
         offs_m = pid_m * BM + tl.arange(0, BM)
         offs_n = pid_n * BN + tl.arange(0, BN)
         k_lo = pid_s * k_split
+        if PREFETCH == 3:
+            _prefetch_own(w_ptr, offs_n, offs_n < N, K, k_lo, k_lo + k_split, EPL, PF_LINES)
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, offs_n < N, M, K, k_lo,
                         k_lo + k_split, BM, BN, BK)
         if SPLIT == 1:
@@ -444,10 +488,19 @@ if triton is not None:
                           n_free, heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr,
                           HD: tl.constexpr, BQ: tl.constexpr, BD: tl.constexpr,
                           BKV: tl.constexpr, pf_ptr, pf_bytes, PREFETCH: tl.constexpr,
-                          PDL: tl.constexpr):
-        """Program (b * heads + head): :func:`_attend` of that batch row and head."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+                          PDL: tl.constexpr, PF_KEYS: tl.constexpr = 1, PF_LPK: tl.constexpr = 1,
+                          EPL: tl.constexpr = 64):
+        """Program (b * heads + head): :func:`_attend` of that batch row and head. Prefetch 3:
+        first the head's keys and values into L2 (the context's are static; the action slots
+        the kernel before is writing come in whatever state, which is harmless)."""
         pid = tl.program_id(0)
+        if PREFETCH == 3:
+            offs, live = _kv_lines((pid // heads) * skb + (pid % heads) * skh, Nk, skn, HD, EPL,
+                                   PF_KEYS, PF_LPK)
+            offs = tl.where(live, offs, 0)
+            _prefetch_at(k_ptr + offs)
+            _prefetch_at(v_ptr + offs)
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, pid // heads,
                 pid % heads, Nq, Nk, n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
 
@@ -482,7 +535,8 @@ class _Launch:
 
 
 class _Prefetches:
-    """The step's GEMM weights in launch order: each kernel prefetches the next GEMM's."""
+    """The step's GEMM weights in launch order: each kernel prefetches the next GEMM's
+    (prefetch 1, 2), or its own operands (3: the launch sizes of :meth:`FusedActionStep._own`)."""
 
     def __init__(self, weights: list, on: int):
         self.weights, self.on, self.i = weights, on, 0
@@ -491,6 +545,8 @@ class _Prefetches:
         """Kernel arguments; ``gemm``: this kernel runs the current GEMM (then the next is
         the one after it)."""
         self.i += int(gemm)
+        if self.on == 3:  # each kernel prefetches its own operands (launch args of its own)
+            return {"pf_ptr": self.weights[0], "pf_bytes": 0, "PREFETCH": 3}
         w = self.weights[self.i] if self.on and self.i < len(self.weights) else None
         if w is None:
             return {"pf_ptr": self.weights[0], "pf_bytes": 0, "PREFETCH": 0}
@@ -626,6 +682,22 @@ class FusedActionStep:
                 "KMASK": km is not None, "HD": self.m.head_dim, "BQ": _pow2(Nq),
                 "BD": _pow2(self.m.head_dim), "BKV": min(self.blocks.bkv, _pow2(Nk))}
 
+    def _own(self, w: torch.Tensor, shape: _Launch) -> dict:
+        """Prefetch 3: the line count of a GEMM program's weight slice (K split x 128-byte
+        lines of ``w``'s elements); {} otherwise."""
+        if self.blocks.prefetch != 3:
+            return {}
+        epl = 128 // w.element_size()
+        return {"PF_LINES": _pow2(triton.cdiv(shape.k_split, epl), 1), "EPL": epl}
+
+    def _own_kv(self, attn: dict) -> dict:
+        """Prefetch 3: the key and line counts of an attention program's keys / values."""
+        if self.blocks.prefetch != 3:
+            return {}
+        epl = 128 // attn["k_ptr"].element_size()
+        return {"PF_KEYS": _pow2(attn["Nk"], 1), "PF_LPK": _pow2(triton.cdiv(attn["HD"], epl), 1),
+                "EPL": epl}
+
     def _fusable(self, M: int, bn: int | None = None) -> bool:
         """Attention can run in a GEMM's tail: one row tile, and column tiles of ``bn`` that
         hold whole heads or split them evenly (None: one head per tile, as in the QKV GEMM)."""
@@ -648,7 +720,8 @@ class FusedActionStep:
             a, a.stride(0), lin.weight, lin.bias, out, out.stride(0), ws.ws, ws.locks, M, N, K,
             s.k_split, o_ptr=ws.o, hlock_ptr=ws.head_locks, GELU=gelu, SPLIT=s.split,
             BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **attn, **pf.args(True), **self._launch)
+            num_stages=bl.num_stages, **attn, **pf.args(True), **self._own(lin.weight, s),
+            **self._launch)
 
     def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch, pf):
         """x += [gate column ``gate`` of mod + modp] * lin(a); ``gate`` -1: no gate."""
@@ -659,7 +732,8 @@ class FusedActionStep:
             a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), mod, mod.stride(0), modp,
             ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bool(bl.atomic),
             BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **pf.args(True), **self._launch)
+            num_stages=bl.num_stages, **pf.args(True), **self._own(lin.weight, s),
+            **self._launch)
 
     def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch, pf, attn: dict, fuse: bool):
         """q -> ws.q, k / v -> the cache's action slots; ``fuse``: and the self-attention
@@ -676,21 +750,27 @@ class FusedActionStep:
             QK_NORM=m.qk_norm, HD=m.head_dim, SPLIT=s.split, BM=self._bm(M),
             BN=_pow2(m.head_dim), BK=bl.bk, ATTN=fuse, CAUSAL=m.causal_actions, BQ=attn["BQ"],
             BKV=attn["BKV"], num_warps=bl.num_warps, num_stages=bl.num_stages,
-            **pf.args(True), **self._launch)
+            **pf.args(True), **self._own(ex.qkv.weight, s), **self._launch)
 
     def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool, pf):
         """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`)."""
         _attention_kernel[(B * self.m.heads,)](
             q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal, num_warps=self.blocks.num_warps,
-            num_stages=2, **attn, **pf.args(False), **self._launch)
+            num_stages=2, **attn, **pf.args(False), **self._own_kv(attn), **self._launch)
 
     # --- the step ------------------------------------------------------------------------------
     @torch.no_grad()
-    def __call__(self, cache, actions: dict[str, torch.Tensor], act_sigma: torch.Tensor):
+    def __call__(self, cache, actions: dict[str, torch.Tensor], act_sigma: torch.Tensor,
+                 wait_layer=None):
+        """``wait_layer(i)``, if given, is called before the step reads anything of layer i's
+        cache (for i = 0 also before the context mask), so it can wait for a prefill still
+        running on another stream."""
         if cache.n_ctx is None:
             raise ValueError("FusedActionStep needs a static-KV cache: prefill(..., reserve=Na)")
         model = self.model
         counts = cache.counts
+        if wait_layer is not None:
+            wait_layer(0)
         x, mod, emb_a, kmask = self._inputs(actions, act_sigma, counts, cache.ctx_mask,
                                             cache.ck[0] is not None)
         B, Na, D = emb_a.shape
@@ -707,6 +787,8 @@ class FusedActionStep:
                          self.blocks.prefetch)
         fuse_self, fuse_cross = self._fusable(M), self._fusable(M, bl.bn)
         for i, layer in enumerate(model.layers):
+            if wait_layer is not None and i:
+                wait_layer(i)
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
             own = self._attn_args(kc, vc, None, Na, n_ctx + Na)

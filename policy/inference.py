@@ -95,7 +95,8 @@ def pdl_supported(device: torch.device) -> bool:
 class ActionSampler:
     def __init__(self, model: UniWAM, tokenizer, steps: int = 10, mode: str = "eager",
                  use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None,
-                 fused_blocks=None, prefill_streams: bool | None = None):
+                 fused_blocks=None, prefill_streams: bool | None = None,
+                 overlap_first_step: bool = False, first_step_priority: int = -1):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         dev = next(model.parameters()).device
@@ -120,6 +121,13 @@ class ActionSampler:
                                and dev.type == "cuda" and model.arch != "separate"
                                and model.cfg.model.n_learnable > 0)
         self.prefill_streams = bool(prefill_streams)
+        if overlap_first_step and not (mode == "fused+cudagraph" and self.prefill_streams):
+            raise ValueError(f"overlap_first_step=True needs mode 'fused+cudagraph' with the "
+                             f"two-stream prefill (prefill_streams=True); got mode {mode!r}, "
+                             f"prefill_streams={self.prefill_streams}")
+        self.overlap_first_step = bool(overlap_first_step)
+        self.first_step_priority = int(first_step_priority)
+        self._first_streams: dict = {}
         self.model, self.tokenizer, self.steps, self.mode = model, tokenizer, steps, mode
         self.use_cache, self.static_kv, self.pdl = use_cache, bool(static_kv), bool(pdl)
         self.attn_impl = "flex" if mode == "flex+cudagraph" else "sdpa"
@@ -187,6 +195,27 @@ class ActionSampler:
         return self._prefill(counts, lat, text_ids, text_mask, state, state_valid,
                              reserve=reserve, ctx_kv=self._ctx_kv)
 
+    def _prefill_beside_first_step(self, args, reserve: int, x, a_sig):
+        """The prefill on this stream (and its side stream), and the first Euler step on a
+        third stream, each of its layers waiting only for that layer's K/V: the step's small
+        latency-bound kernels fill the SMs the prefill's GEMMs leave idle instead of all
+        following the prefill. -> (cache, {stream: velocity of step 0})."""
+        dev = a_sig.device
+        main = torch.cuda.current_stream(dev)
+        if dev not in self._first_streams:
+            self._first_streams[dev] = torch.cuda.Stream(dev, priority=self.first_step_priority)
+        first = self._first_streams[dev]
+        first.wait_stream(main)  # the encoded frame, the noise with its prefix, the sigmas
+        done = [torch.cuda.Event() for _ in self.model.layers]
+        cache = self._prefill(*args, reserve=reserve, ctx_kv=self._ctx_kv,
+                              after_layer=lambda i, k, v: done[i].record(main))
+        with torch.cuda.stream(first):
+            v = self._step(cache, x, a_sig, wait_layer=lambda i: first.wait_event(done[i]))
+        main.wait_stream(first)
+        # x and a_sig (made on this stream) stay referenced by the caller until after the
+        # join; the step's outputs were made on ``first`` and are read here only after it
+        return cache, v
+
     def kv_reserve(self, H: int) -> int:
         """Action slots the prefill reserves in each layer's K/V for horizon H (0: no static KV)."""
         return self.model.action_tokens(H) if self.static_kv else 0
@@ -208,11 +237,22 @@ class ActionSampler:
         x = {s: v.float().clone() for s, v in noise.items()}  # integrate in fp32
         B = lat.shape[0]
         Hz = next(iter(x.values())).shape[1]
-        if self.use_cache:
-            cache = self.prefill(*args, reserve=self.kv_reserve(Hz))
         if P:
             for s in x:
                 x[s][:, :P] = prefix[s][:, :P].float()
+
+        def sigma(i):  # (B, Hz) the actions' noise level at step i; 0 on the committed prefix
+            a_sig = torch.full((B, Hz), self.sigmas[i], device=lat.device, dtype=torch.float32)
+            if P:
+                a_sig[:, :P] = 0.0
+            return a_sig
+
+        v_first = None
+        if self.use_cache and self.overlap_first_step:
+            cache, v_first = self._prefill_beside_first_step(args, self.kv_reserve(Hz), x,
+                                                             sigma(0))
+        elif self.use_cache:
+            cache = self.prefill(*args, reserve=self.kv_reserve(Hz))
         # Joint layouts ("unified", "concat"): a row whose other stream is not run in this call is
         # an unpaired row, which training gave a zero placeholder there, noised (sigma * eps) and
         # unsupervised. Those dims follow that placeholder's path instead of the model's
@@ -222,10 +262,10 @@ class ActionSampler:
         eps_other = {(s, o): lay.get(s, o, x[s]).clone() for s, o in pinned}
         for i in range(self.steps):
             s_now, s_next = self.sigmas[i], self.sigmas[i + 1]
-            a_sig = torch.full((B, Hz), s_now, device=lat.device, dtype=torch.float32)
-            if P:
-                a_sig[:, :P] = 0.0
-            if self.use_cache:
+            a_sig = sigma(i)
+            if i == 0 and v_first is not None:
+                v = v_first
+            elif self.use_cache:
                 v = self._step(cache, x, a_sig)
             else:
                 v = model(counts, lat, x, a_sig, text_ids, text_mask, state, state_valid)[1]

@@ -84,7 +84,11 @@ class TwoStreamPrefill:
 
     @torch.no_grad()
     def __call__(self, counts, lat_cur, text_ids, text_mask, state, state_valid,
-                 reserve: int = 0, ctx_kv=None) -> KVCache:
+                 reserve: int = 0, ctx_kv=None, after_layer=None) -> KVCache:
+        """``after_layer(i, k, v)``, if given, is called on the main stream as soon as layer i's
+        K/V (the cache's ``k[i]``, ``v[i]``, after everything of the cache before them: the
+        context mask, the cross-attention K/V) have been issued, so work on another stream can
+        wait for exactly that layer."""
         if ctx_kv is None:
             raise ValueError("TwoStreamPrefill needs ctx_kv=model.pack_context_kv()")
         m = self.model
@@ -121,6 +125,8 @@ class TwoStreamPrefill:
             wait(main, side)
             # the last layer's attention and outputs feed no K/V: only its keys are kept
             o, k, v = self._attend(layer, q_v, k_v, v_v, q_a, k_a, v_a, mask, reserve, i < last)
+            if after_layer is not None:
+                after_layer(i, k, v)
             hold += [q_a, k_a, v_a]
             ks.append(k)
             vs.append(v)

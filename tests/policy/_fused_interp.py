@@ -9,9 +9,12 @@ import os
 import sys
 
 import torch
+import triton
+import triton.language as tl
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _inputs import model_inputs  # noqa: E402
+from uniwam_policy import fused  # noqa: E402
 from uniwam_policy.config import get_preset  # noqa: E402
 from uniwam_policy.flow import euler_sample  # noqa: E402
 from uniwam_policy.fused import Blocks, FusedActionStep  # noqa: E402
@@ -69,6 +72,43 @@ def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool 
 
 
 @torch.no_grad()
+def check_wait_layer() -> None:
+    """The step reads nothing of layer i's cache before ``wait_layer(i)`` (nor the context
+    mask before ``wait_layer(0)``): it runs on a cache of garbage that the hook fills in layer
+    by layer, as the overlapped prefill does on its stream, and still equals the step on the
+    whole cache."""
+    cfg, m, inp, args = _setup()
+    H = cfg.model.horizon
+    sig = torch.full((3, H), 0.6)
+    true = m.prefill(**args, reserve=H)
+    ref = FusedActionStep(m)(m.prefill(**args, reserve=H), inp["actions"], sig)
+    cache = m.prefill(**args, reserve=H)
+    for t in (*cache.k, *cache.v, *cache.ck, *cache.cv):
+        t.normal_(0.0, 3.0)
+    cache.ctx_mask.fill_(True)
+    order = []
+
+    def fill(i):
+        order.append(i)
+        for name in ("k", "v", "ck", "cv"):
+            getattr(cache, name)[i].copy_(getattr(true, name)[i])
+        if i == 0:
+            cache.ctx_mask.copy_(true.ctx_mask)
+
+    out = FusedActionStep(m)(cache, inp["actions"], sig, wait_layer=fill)
+    assert order == list(range(len(m.layers))), order
+    for s in ref:
+        err = float((out[s] - ref[s]).abs().max())
+        assert err < 1e-6, f"{s}: filled-in-layer-by-layer vs whole cache max |diff| {err}"
+    # and the check can fail: a hook that fills layer i one layer late changes the result
+    for t in (*cache.k, *cache.v, *cache.ck, *cache.cv):
+        t.normal_(0.0, 3.0)
+    late = FusedActionStep(m)(cache, inp["actions"], sig, wait_layer=lambda i: fill(i - 1)
+                              if i else cache.ctx_mask.copy_(true.ctx_mask))
+    assert max(float((late[s] - ref[s]).abs().max()) for s in ref) > 1e-3
+
+
+@torch.no_grad()
 def check_euler() -> None:
     """The sampler loop (prefix re-imposed each step) over the fused step equals the eager one;
     the step's input and output work compiled by inductor, as the sampler runs it."""
@@ -119,6 +159,80 @@ def check_errors() -> None:
         raise AssertionError("an L2 prefetch (inline PTX) was accepted on the interpreter")
 
 
+@triton.jit
+def _probe_weight_lines(off_ptr, live_ptr, rows0, row_hi, K, k_lo, k_hi, R: tl.constexpr,
+                        EPL: tl.constexpr, LINES: tl.constexpr):
+    rows = rows0 + tl.arange(0, R)
+    offs, live = fused._weight_lines(rows, rows < row_hi, K, k_lo, k_hi, EPL, LINES)
+    i = tl.arange(0, R)[:, None] * LINES + tl.arange(0, LINES)[None, :]
+    tl.store(off_ptr + i, offs)
+    tl.store(live_ptr + i, live.to(tl.int8))
+
+
+@triton.jit
+def _probe_kv_lines(off_ptr, live_ptr, head, Nk, skn, HD: tl.constexpr, EPL: tl.constexpr,
+                    KEYS: tl.constexpr, LPK: tl.constexpr):
+    offs, live = fused._kv_lines(head, Nk, skn, HD, EPL, KEYS, LPK)
+    i = tl.arange(0, KEYS)[:, None] * LPK + tl.arange(0, LPK)[None, :]
+    tl.store(off_ptr + i, offs)
+    tl.store(live_ptr + i, live.to(tl.int8))
+
+
+def _lines_cover(offs, live, epl: int, want: set[int], what: str) -> None:
+    """The live lines (EPL elements from each offset) hold every wanted element and start on
+    wanted elements only (no line of another program's slice)."""
+    starts = offs[live.bool()].tolist()
+    stray = [o for o in starts if o not in want]
+    assert not stray, f"{what}: lines start outside the slice at {stray[:4]}"
+    got = {o + j for o in starts for j in range(epl)} & want
+    assert got == want, f"{what}: {len(want - got)} of {len(want)} elements not prefetched"
+
+
+@torch.no_grad()
+def check_own_lines() -> None:
+    """Prefetch 3's addresses (a GPU-only option: the prefetch itself is inline PTX): for every
+    program of every GEMM of the tiny preset's step, the lines it prefetches are exactly its
+    weight slice; for an attention program, exactly its head's keys / values."""
+    cfg, m, inp, args = _setup()
+    step = FusedActionStep(m)
+    step.blocks = Blocks(prefetch=3, bn=16, bk=16)  # launch sizes only: no kernel runs with it
+    M = sum(COUNTS.values()) * m.action_tokens(cfg.model.horizon)
+    plan = step._plan(M)
+    ex, hd = m.layers[0].action, cfg.model.head_dim
+    for name, lin in (("qkv", ex.qkv), ("cq", ex.cq), ("up", ex.ffn[0]), ("o", ex.o),
+                      ("co", ex.co), ("down", ex.ffn[2])):
+        s, w = plan[name], lin.weight
+        N, K = w.shape
+        own = step._own(w, s)
+        epl, lines = own["EPL"], own["PF_LINES"]
+        R = fused._pow2(hd) if name == "qkv" else step.blocks.bn
+        for t in range(s.n_tiles):
+            rows0, row_hi = (t * hd, (t + 1) * hd) if name == "qkv" else (t * R, N)
+            for sp in range(s.split):
+                k_lo, k_hi = sp * s.k_split, min((sp + 1) * s.k_split, K)
+                offs = torch.empty(R * lines, dtype=torch.int64)
+                live = torch.empty(R * lines, dtype=torch.int8)
+                _probe_weight_lines[(1,)](offs, live, rows0, row_hi, K, k_lo,
+                                          (sp + 1) * s.k_split, R=R, EPL=epl, LINES=lines)
+                want = {r * K + k for r in range(rows0, min(rows0 + R, row_hi, N))
+                        for k in range(k_lo, k_hi)}
+                _lines_cover(offs, live, epl, want, f"{name} tile {t} split {sp}")
+    cache = m.prefill(**args, reserve=m.action_tokens(cfg.model.horizon))
+    kc = cache.k[0]
+    B, heads, Nk, HD = kc.shape
+    own = step._own_kv(step._attn_args(kc, cache.v[0], None, 1, Nk))
+    keys, lpk, epl = own["PF_KEYS"], own["PF_LPK"], own["EPL"]
+    for b in range(B):
+        for h in range(heads):
+            head = b * kc.stride(0) + h * kc.stride(1)
+            offs = torch.empty(keys * lpk, dtype=torch.int64)
+            live = torch.empty(keys * lpk, dtype=torch.int8)
+            _probe_kv_lines[(1,)](offs, live, head, Nk, kc.stride(2), HD=HD, EPL=epl,
+                                  KEYS=keys, LPK=lpk)
+            want = {head + n * kc.stride(2) + d for n in range(Nk) for d in range(HD)}
+            _lines_cover(offs, live, epl, want, f"keys of row {b} head {h}")
+
+
 CASES = {
     "default": lambda: check_step(None, None, packed=True),
     "one_split": lambda: check_step(None, Blocks(target_ctas=1, bn=32, bk=32)),
@@ -139,6 +253,8 @@ CASES = {
     "fuse_attn": lambda: check_step(None, Blocks(fuse_attn=1), packed=True),
     "fuse_attn_tiles": lambda: check_step(None, Blocks(fuse_attn=1, split_all=1, bn=16, bk=16)),
     "fuse_attn_wide": lambda: check_step(None, Blocks(fuse_attn=1, bn=64)),
+    "own_lines": check_own_lines,
+    "wait_layer": check_wait_layer,
     "euler": check_euler,
     "errors": check_errors,
 }

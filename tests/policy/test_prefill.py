@@ -56,6 +56,21 @@ def test_two_stream_prefill_equals_the_model_prefill(over):
 
 
 @torch.no_grad()
+def test_after_layer_sees_each_layers_final_kv_in_order():
+    """The hook the sampler's overlapped first step waits on: called once a layer, in order,
+    with the very K/V tensors the returned cache holds for that layer."""
+    m = _model()
+    inp, args = _args(m)
+    seen = []
+    got = TwoStreamPrefill(m, compile=False)(
+        **args, reserve=m.action_tokens(m.cfg.model.horizon), ctx_kv=m.pack_context_kv(),
+        after_layer=lambda i, k, v: seen.append((i, k, v)))
+    assert [i for i, _, _ in seen] == list(range(len(m.layers)))
+    for i, k, v in seen:
+        assert k is got.k[i] and v is got.v[i], f"layer {i}"
+
+
+@torch.no_grad()
 def test_compiled_sampler_with_the_two_stream_prefill_equals_eager():
     """``ActionSampler(mode="compilefull", prefill_streams=True)``: each prefill phase compiled
     once for all layers (about 40 s of compilation on a 2-core CPU with the encoder and the
@@ -103,3 +118,9 @@ def test_two_stream_prefill_refuses_what_it_cannot_run():
     with pytest.raises(ValueError, match="prefill_streams=True is for the compiled static-KV "
                                          "modes .*not 'eager'"):
         ActionSampler(m, tok, mode="eager", prefill_streams=True)
+    # the first Euler step beside the prefill needs the fused step and the two-stream prefill
+    for mode, streams in (("compilefull", True), ("eager", None)):
+        with pytest.raises(ValueError, match=f"overlap_first_step=True needs mode "
+                                             f"'fused\\+cudagraph'.*got mode '{mode}'"):
+            ActionSampler(m, tok, mode=mode, prefill_streams=streams, overlap_first_step=True)
+    assert not ActionSampler(m, tok, mode="compilefull").overlap_first_step
