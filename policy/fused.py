@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 import os
+import weakref
 from dataclasses import dataclass, fields
 
 import torch
@@ -77,6 +78,9 @@ class Blocks:
     # 3: each program's own operands (its weight slice; an attention program's keys / values)
     prefetch: int = 0
     fuse_attn: int = 0  # 1: attention in the QKV / cross-q GEMM's tail (all rows in one tile)
+    # 1: the cross-attention's q and output projections folded into the call's context keys /
+    # values, the sublayer one kernel after its LayerNorm (fp32 atomics: not bitwise repeatable)
+    fold_cross: int = 0
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -97,7 +101,7 @@ class Blocks:
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
         for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2, 3)),
-                            ("fuse_attn", (0, 1))):
+                            ("fuse_attn", (0, 1)), ("fold_cross", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
                                  f"{getattr(self, name)}")
@@ -505,6 +509,60 @@ if triton is not None:
                 pid % heads, Nq, Nk, n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
 
 
+    @triton.jit
+    def _cross_folded_kernel(h_ptr, stride_hm, z_ptr, szb, szd, szh, z0_ptr, sz0b, sz0h, u_ptr,
+                             sub, suh, suj, b_ptr, x_ptr, stride_xm, km_ptr, skm, Na, Lc, D,
+                             heads, scale, KMASK: tl.constexpr, BQ: tl.constexpr,
+                             BL: tl.constexpr, BK: tl.constexpr, BN: tl.constexpr, pf_ptr,
+                             pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
+        """The text/state cross-attention of head hh for the Na tokens of batch row b, program
+        b * heads + hh, with its q and output projections folded into the context (see
+        :meth:`FusedActionStep.fold_cross`): x[rows of b] += softmax((h Z + z0) * scale) U
+        (+ the output bias, added by head 0), h (M, D) the affine LayerNorm of x, Z (D, Lc)
+        and z0 (Lc) the head's keys pulled back through its q projection, U (Lc, D) its values
+        pushed through its slice of the output projection. fp32 atomics into x."""
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+        pid = tl.program_id(0)
+        b = pid // heads
+        hh = pid % heads
+        offs_q = tl.arange(0, BQ)
+        q_ok = offs_q < Na
+        rows = b * Na + offs_q
+        j = tl.arange(0, BL)
+        j_ok = j < Lc
+        s = tl.zeros([BQ, BL], dtype=tl.float32)
+        zh = z_ptr + b * szb + hh * szh
+        for k0 in range(0, D, BK):
+            kk = k0 + tl.arange(0, BK)
+            a = tl.load(h_ptr + rows[:, None] * stride_hm + kk[None, :],
+                        mask=q_ok[:, None] & (kk[None, :] < D), other=0.0)
+            z = tl.load(zh + kk[:, None] * szd + j[None, :],
+                        mask=(kk[:, None] < D) & j_ok[None, :], other=0.0)  # (BK, BL)
+            s = tl.dot(a.to(z.dtype), z, s)
+        s = (s + tl.load(z0_ptr + b * sz0b + hh * sz0h + j, mask=j_ok, other=0.0)[None, :]) * scale
+        ok = j_ok[None, :]
+        if KMASK:
+            keep = tl.load(km_ptr + b * skm + j, mask=j_ok, other=0)
+            ok = ok & (keep != 0)[None, :]
+        s = tl.where(ok, s, float("-inf"))
+        mx = tl.max(s, 1)
+        mx = tl.where(mx == float("-inf"), 0.0, mx)  # a row with no readable key: zeros
+        pr = tl.exp(s - mx[:, None])
+        tot = tl.sum(pr, 1)
+        uh = u_ptr + b * sub + hh * suh
+        pr = (pr / tl.where(tot > 0, tot, 1.0)[:, None]).to(u_ptr.dtype.element_ty)
+        for n0 in range(0, D, BN):
+            nn = n0 + tl.arange(0, BN)
+            n_ok = nn < D
+            u = tl.load(uh + j[:, None] * suj + nn[None, :], mask=j_ok[:, None] & n_ok[None, :],
+                        other=0.0)  # (BL, BN)
+            o = tl.dot(pr, u)
+            if hh == 0:
+                o += tl.load(b_ptr + nn, mask=n_ok, other=0.0).to(tl.float32)[None, :]
+            tl.atomic_add(x_ptr + rows[:, None] * stride_xm + nn[None, :], o,
+                          mask=q_ok[:, None] & n_ok[None, :], sem="relaxed")
+
+
 class _Workspace:
     """Buffers of one (rows M, device) shape, kept across calls (fixed addresses for graphs).
     ``ws_floats``: fp32 split-K partials per row (the largest splits x N of the step's GEMMs);
@@ -574,6 +632,10 @@ class FusedActionStep:
                              f"not contiguous: {bad[:4]}")
         self.model = model
         self.blocks = blocks or Blocks()
+        if self.blocks.fold_cross and self.blocks.prefetch in (1, 2):
+            raise ValueError(f"Blocks.fold_cross=1 skips the cross-attention's two GEMMs whose "
+                             f"weights prefetch={self.blocks.prefetch} fetches; use prefetch 0 "
+                             f"or 3 with it")
         dev = next(model.parameters()).device
         if self.blocks.prefetch and (dev.type != "cuda" or os.environ.get("TRITON_INTERPRET")
                                      == "1"):
@@ -591,10 +653,13 @@ class FusedActionStep:
         # the step's input (action encoders, time MLP and modulation) and output (norm, heads)
         # work is some 40 small eager kernels; compiled, inductor fuses them into a few
         self._inputs, self._outputs = self._step_inputs, self._step_outputs
+        self._fold = self._fold_layers
         if compile_io:
             opts = {"triton.enable_pdl": True} if self.pdl else None
             self._inputs = torch.compile(self._step_inputs, dynamic=False, options=opts)
             self._outputs = torch.compile(self._step_outputs, dynamic=False, options=opts)
+            self._fold = torch.compile(self._fold_layers, dynamic=False, options=opts)
+        self._folded = (None, None)  # (weak reference to the cache, its fold_cross)
 
     def _step_inputs(self, actions, act_sigma, counts, ctx_mask, cross: bool):
         """-> x (M, D) fp32 residual stream, mod (M, 6 D) adaLN bases (columns c * D +
@@ -608,6 +673,42 @@ class FusedActionStep:
         x = xa.reshape(B * Na, D).to(torch.float32, copy=True)
         kmask = ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
         return x, mod, emb_a, kmask
+
+    def fold_cross(self, cache) -> list:
+        """The action cross-attention's projections folded into this call's context keys and
+        values, per layer (None without cross-attention): (Z (B, D, heads, Lc), z0 (B, heads,
+        Lc) fp32, U (B, heads, Lc, D)) with, per batch row b, head h and context token j,
+
+            Z[b, :, h, j] = W_cq,h^T k[b, h, j],   z0[b, h, j] = b_cq,h . k[b, h, j],
+            U[b, h, j, :] = W_co,h v[b, h, j],
+
+        so that head h's scores are (norm_x(x) Z + z0) / sqrt(hd) and the sublayer's output
+        sum_h softmax_h(...) U_h + b_co: the same function (there is no q norm in the
+        cross-attention) as one small kernel a layer instead of two GEMMs and an attention
+        (``Blocks(fold_cross=1)``). Z and U take 1.6 MB a layer and row for the paper preset,
+        against 12.6 MB for W_cq and W_co. Computed once a call (the step caches it for the
+        cache object it was given)."""
+        held, folded = self._folded
+        if held is not None and held() is cache:
+            return folded
+        folded = self._fold(cache.ck, cache.cv)
+        self._folded = (weakref.ref(cache), folded)
+        return folded
+
+    def _fold_layers(self, cks, cvs) -> list:
+        m = self.m
+        H, hd, D = m.heads, m.head_dim, m.action_dim
+        out = []
+        for layer, k, v in zip(self.model.layers, cks, cvs, strict=True):
+            ex = layer.action
+            if not ex.cross:
+                out.append(None)
+                continue
+            z = torch.einsum("hdc,bhjd->bchj", ex.cq.weight.view(H, hd, D), k)
+            z0 = torch.einsum("hd,bhjd->bhj", ex.cq.bias.view(H, hd).float(), k.float())
+            u = torch.einsum("bhjd,chd->bhjc", v, ex.co.weight.view(D, H, hd))
+            out.append((z.contiguous(), z0.contiguous(), u.contiguous()))
+        return out
 
     def _step_outputs(self, x, emb_a, counts):
         """x (M, D) fp32 after the last layer -> {stream: velocity (B_s, H, dim_s)}."""
@@ -752,6 +853,18 @@ class FusedActionStep:
             BKV=attn["BKV"], num_warps=bl.num_warps, num_stages=bl.num_stages,
             **pf.args(True), **self._own(ex.qkv.weight, s), **self._launch)
 
+    def _cross_folded(self, h, fold, bias, x, kmask, B: int, Na: int, pf):
+        """x += the cross-attention sublayer of h = norm_x(x), from :meth:`fold_cross`."""
+        z, z0, u = fold
+        Bz, D, heads, Lc = z.shape
+        _cross_folded_kernel[(B * heads,)](
+            h, h.stride(0), z, z.stride(0), z.stride(1), z.stride(2), z0, z0.stride(0),
+            z0.stride(1), u, u.stride(0), u.stride(1), u.stride(2), bias, x, x.stride(0),
+            x if kmask is None else kmask, 0 if kmask is None else kmask.stride(0), Na, Lc, D,
+            heads, 1.0 / math.sqrt(self.m.head_dim), KMASK=kmask is not None, BQ=_pow2(Na),
+            BL=_pow2(Lc), BK=min(self.blocks.bk, _pow2(D)), BN=min(128, _pow2(D)),
+            num_warps=self.blocks.num_warps, num_stages=2, **pf.args(False), **self._launch)
+
     def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool, pf):
         """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`)."""
         _attention_kernel[(B * self.m.heads,)](
@@ -762,9 +875,11 @@ class FusedActionStep:
     @torch.no_grad()
     def __call__(self, cache, actions: dict[str, torch.Tensor], act_sigma: torch.Tensor,
                  wait_layer=None):
-        """``wait_layer(i)``, if given, is called before the step reads anything of layer i's
-        cache (for i = 0 also before the context mask), so it can wait for a prefill still
-        running on another stream."""
+        """``wait_layer(i)``, if given, is called before the step reads layer i's self-attention
+        K/V, so it can wait for a prefill still running on another stream; ``wait_layer(0)``
+        comes before anything else is read, and must also make ready the context mask and
+        every layer's cross-attention K/V (the packed context GEMM, before the prefill's
+        layers, makes them all at once)."""
         if cache.n_ctx is None:
             raise ValueError("FusedActionStep needs a static-KV cache: prefill(..., reserve=Na)")
         model = self.model
@@ -783,6 +898,7 @@ class FusedActionStep:
             raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
         ws = self._workspace(M, emb_a.dtype, x.device)
         plan, bl = self._plan(M), self.blocks
+        folded = self.fold_cross(cache) if bl.fold_cross and cache.ck[0] is not None else None
         pf = _Prefetches([lin.weight for layer in model.layers for lin in _gemms(layer.action)],
                          self.blocks.prefetch)
         fuse_self, fuse_cross = self._fusable(M), self._fusable(M, bl.bn)
@@ -797,7 +913,10 @@ class FusedActionStep:
             if not fuse_self:
                 self._attention(ws.q, ws.o, B, own, n_ctx, self.m.causal_actions, pf)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"], pf)
-            if ex.cross:
+            if ex.cross and folded is not None:
+                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, pf)
+                self._cross_folded(ws.h, folded[i], ex.co.bias, x, kmask, B, Na, pf)
+            elif ex.cross:
                 self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, pf)
                 ck, cv = cache.ck[i], cache.cv[i]
                 cross = self._attn_args(ck, cv, kmask, Na, ck.shape[2])

@@ -86,9 +86,9 @@ class TwoStreamPrefill:
     def __call__(self, counts, lat_cur, text_ids, text_mask, state, state_valid,
                  reserve: int = 0, ctx_kv=None, after_layer=None) -> KVCache:
         """``after_layer(i, k, v)``, if given, is called on the main stream as soon as layer i's
-        K/V (the cache's ``k[i]``, ``v[i]``, after everything of the cache before them: the
-        context mask, the cross-attention K/V) have been issued, so work on another stream can
-        wait for exactly that layer."""
+        K/V (the cache's ``k[i]``, ``v[i]``) have been issued, so work on another stream can
+        wait for exactly that layer. Everything else of the cache (the context mask, every
+        layer's cross-attention K/V) is issued before layer 0's."""
         if ctx_kv is None:
             raise ValueError("TwoStreamPrefill needs ctx_kv=model.pack_context_kv()")
         m = self.model

@@ -32,6 +32,9 @@ def _setup(model_over: dict | None = None, seed: int = 0):
     with torch.no_grad():  # O(1) velocities, so an absolute tolerance means something
         for head in m.action_head.values():
             head.weight.normal_(0.0, 0.3)
+        for name, p in m.layers.named_parameters():  # the model starts them at zero
+            if ".action." in f".{name}" and name.endswith("bias"):
+                p.normal_(0.0, 0.2)
     inp = model_inputs(cfg, COUNTS, seed=3)
     inp["text_mask"][0, 5:] = False  # a padded instruction: the cross-attention key mask
     inp["text_mask"][2, 1:] = False
@@ -72,39 +75,44 @@ def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool 
 
 
 @torch.no_grad()
-def check_wait_layer() -> None:
-    """The step reads nothing of layer i's cache before ``wait_layer(i)`` (nor the context
-    mask before ``wait_layer(0)``): it runs on a cache of garbage that the hook fills in layer
-    by layer, as the overlapped prefill does on its stream, and still equals the step on the
-    whole cache."""
+def check_wait_layer(blocks: Blocks | None = None) -> None:
+    """The step reads no layer's self-attention K/V before ``wait_layer(i)``, and nothing of
+    the cache before ``wait_layer(0)`` (which also stands for the context mask and all layers'
+    cross-attention K/V, made before the prefill's layers): it runs on a cache of garbage that
+    the hook fills in layer by layer, as the overlapped prefill does on its stream, and still
+    equals the step on the whole cache."""
     cfg, m, inp, args = _setup()
     H = cfg.model.horizon
     sig = torch.full((3, H), 0.6)
     true = m.prefill(**args, reserve=H)
-    ref = FusedActionStep(m)(m.prefill(**args, reserve=H), inp["actions"], sig)
+    ref = FusedActionStep(m, blocks)(m.prefill(**args, reserve=H), inp["actions"], sig)
     cache = m.prefill(**args, reserve=H)
-    for t in (*cache.k, *cache.v, *cache.ck, *cache.cv):
-        t.normal_(0.0, 3.0)
-    cache.ctx_mask.fill_(True)
     order = []
+
+    def scramble():
+        for t in (*cache.k, *cache.v, *cache.ck, *cache.cv):
+            t.normal_(0.0, 3.0)
+        cache.ctx_mask.fill_(True)
 
     def fill(i):
         order.append(i)
-        for name in ("k", "v", "ck", "cv"):
-            getattr(cache, name)[i].copy_(getattr(true, name)[i])
+        cache.k[i].copy_(true.k[i])
+        cache.v[i].copy_(true.v[i])
         if i == 0:
             cache.ctx_mask.copy_(true.ctx_mask)
+            for a, b in zip(cache.ck + cache.cv, true.ck + true.cv, strict=True):
+                a.copy_(b)
 
-    out = FusedActionStep(m)(cache, inp["actions"], sig, wait_layer=fill)
+    scramble()
+    out = FusedActionStep(m, blocks)(cache, inp["actions"], sig, wait_layer=fill)
     assert order == list(range(len(m.layers))), order
     for s in ref:
         err = float((out[s] - ref[s]).abs().max())
-        assert err < 1e-6, f"{s}: filled-in-layer-by-layer vs whole cache max |diff| {err}"
+        assert err < 2e-5, f"{s}: filled-in-layer-by-layer vs whole cache max |diff| {err}"
     # and the check can fail: a hook that fills layer i one layer late changes the result
-    for t in (*cache.k, *cache.v, *cache.ck, *cache.cv):
-        t.normal_(0.0, 3.0)
-    late = FusedActionStep(m)(cache, inp["actions"], sig, wait_layer=lambda i: fill(i - 1)
-                              if i else cache.ctx_mask.copy_(true.ctx_mask))
+    scramble()
+    late = FusedActionStep(m, blocks)(cache, inp["actions"], sig,
+                                      wait_layer=lambda i: fill(max(i - 1, 0)))
     assert max(float((late[s] - ref[s]).abs().max()) for s in ref) > 1e-3
 
 
@@ -151,6 +159,12 @@ def check_errors() -> None:
         assert "bk" in str(e) and "48" in str(e), e
     else:
         raise AssertionError("Blocks(bk=48) was accepted")
+    try:
+        FusedActionStep(m, Blocks(prefetch=2, fold_cross=1))
+    except ValueError as e:
+        assert "fold_cross" in str(e) and "prefetch=2" in str(e), e
+    else:
+        raise AssertionError("fold_cross with the next-GEMM prefetch was accepted")
     try:
         FusedActionStep(m, Blocks(prefetch=1))
     except ValueError as e:
@@ -255,6 +269,12 @@ CASES = {
     "fuse_attn_wide": lambda: check_step(None, Blocks(fuse_attn=1, bn=64)),
     "own_lines": check_own_lines,
     "wait_layer": check_wait_layer,
+    "wait_layer_fold": lambda: check_wait_layer(Blocks(fold_cross=1, atomic=1)),
+    # the cross-attention folded into the context (one kernel, atomics): default and partial
+    # tiles, a padded instruction (the key mask) in both
+    "fold_cross": lambda: check_step(None, Blocks(fold_cross=1), repeatable=False, packed=True),
+    "fold_cross_tiles": lambda: check_step(None, Blocks(fold_cross=1, bm=16, bn=16, bk=32),
+                                           repeatable=False),
     "euler": check_euler,
     "errors": check_errors,
 }

@@ -32,11 +32,13 @@ def test_fused_step_matches_the_model():
     causal mask / qk-norm, attention run in the GEMM tails (a head per tile, over two tiles, two
     heads per tile), the lines prefetch 3 pulls into L2 (each program's own weight slice and
     keys / values), a step that may read layer i's cache only after its ``wait_layer(i)``
-    hook, a 3-step Euler loop with a committed prefix, and the errors for what the
+    hook, the cross-attention folded into the context (one kernel a layer), a 3-step Euler
+    loop with a committed prefix, and the errors for what the
     kernels do not support."""
     cases = ("default", "one_split", "row_tiles", "atomic", "split_all", "hd24",
              "hd24_split_fuse", "plain", "fuse_attn", "fuse_attn_tiles", "fuse_attn_wide",
-             "own_lines", "wait_layer", "euler", "errors")
+             "own_lines", "wait_layer", "wait_layer_fold", "fold_cross", "fold_cross_tiles",
+             "euler", "errors")
     r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.split() == [w for c in cases for w in ("ok", c)], r.stdout
