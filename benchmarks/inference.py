@@ -166,13 +166,14 @@ def _sampler(model, tok, steps, mode, pdl):
     """``mode`` may carry options in brackets: ``fused+cudagraph[bk=64,bn=32]``, the fused mode
     with those tile sizes; ``streams=1`` / ``streams=0`` among them (any compiled static-KV
     mode, e.g. ``compilefull+cudagraph[streams=0]``), the two-stream prefill on / off (default:
-    the sampler's, on in the CUDA-graph modes on a GPU); ``overlap=1`` the first Euler step
-    beside the prefill on a third stream (``ActionSampler(overlap_first_step=True)``), ``prio=0``
-    that stream at the default priority instead of the highest."""
+    the sampler's, on in the CUDA-graph modes on a GPU); ``overlap=1`` / ``overlap=0`` the first
+    Euler step beside the prefill on a third stream on / off (``ActionSampler(overlap_first_step=
+    ...)``; default: the sampler's, on in ``fused+cudagraph`` with the two-stream prefill)."""
     base, _, spec = mode.partition("[")
     items = [i.strip() for i in spec.rstrip("]").split(",") if i.strip()]
     streams = True if "streams=1" in items else (False if "streams=0" in items else None)
-    options = ("streams=0", "streams=1", "overlap=0", "overlap=1", "prio=0", "prio=-1")
+    overlap = True if "overlap=1" in items else (False if "overlap=0" in items else None)
+    options = ("streams=0", "streams=1", "overlap=0", "overlap=1")
     tiles = [i for i in items if i not in options]
     blocks = None
     if tiles:
@@ -180,8 +181,7 @@ def _sampler(model, tok, steps, mode, pdl):
 
         blocks = Blocks.from_spec(",".join(tiles))
     return ActionSampler(model, tok, steps, base, pdl=pdl, fused_blocks=blocks,
-                         prefill_streams=streams, overlap_first_step="overlap=1" in items,
-                         first_step_priority=0 if "prio=0" in items else -1)
+                         prefill_streams=streams, overlap_first_step=overlap)
 
 
 def latency_setup(preset, dev, dtype):

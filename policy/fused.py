@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import math
 import os
-import weakref
 from dataclasses import dataclass, fields
 
 import torch
@@ -74,13 +73,8 @@ class Blocks:
     num_stages: int = 4
     atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
     split_all: int = 0  # 1: the QKV and up-projection GEMMs split K as well (deterministic sum)
-    # L2 prefetch before the PDL wait: 0 off; the next GEMM's weights 1 by line, 2 bulk (sm90);
-    # 3: each program's own operands (its weight slice; an attention program's keys / values)
-    prefetch: int = 0
+    prefetch: int = 0  # L2 prefetch of the next GEMM's weights: 0 off, 1 by line, 2 bulk (sm90)
     fuse_attn: int = 0  # 1: attention in the QKV / cross-q GEMM's tail (all rows in one tile)
-    # 1: the cross-attention's q and output projections folded into the call's context keys /
-    # values, the sublayer one kernel after its LayerNorm (fp32 atomics: not bitwise repeatable)
-    fold_cross: int = 0
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -100,8 +94,8 @@ class Blocks:
             v = getattr(self, name)
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2, 3)),
-                            ("fuse_attn", (0, 1)), ("fold_cross", (0, 1))):
+        for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2)),
+                            ("fuse_attn", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
                                  f"{getattr(self, name)}")
@@ -148,48 +142,15 @@ if triton is not None:
                     "cp.async.bulk.prefetch.L2.global [$1], $2;\n\tmov.u32 $0, 0;", "=r,l,r",
                     [at, size], dtype=tl.int32, is_pure=False, pack=1)
             else:
-                _prefetch_at(at)
-
-    @triton.jit
-    def _prefetch_at(at):
-        """One ``prefetch.global.L2`` of the 128-byte line holding each address in ``at``."""
-        tl.inline_asm_elementwise("prefetch.global.L2 [$1];\n\tmov.u32 $0, 0;", "=r,l", [at],
-                                  dtype=tl.int32, is_pure=False, pack=1)
-
-    @triton.jit
-    def _weight_lines(rows, row_ok, K, k_lo, k_hi, EPL: tl.constexpr, LINES: tl.constexpr):
-        """Element offsets of the 128-byte lines (EPL elements each) that hold W[rows, k_lo:k_hi]
-        of a row-major (N, K) weight -> (offsets (R, LINES), live (R, LINES))."""
-        k = k_lo + tl.arange(0, LINES) * EPL
-        live = row_ok[:, None] & (k[None, :] < tl.minimum(k_hi, K))
-        return rows[:, None] * K + k[None, :], live
-
-    @triton.jit
-    def _kv_lines(head, Nk, skn, HD: tl.constexpr, EPL: tl.constexpr, KEYS: tl.constexpr,
-                  LPK: tl.constexpr):
-        """Element offsets of the lines holding keys 0..Nk of one (batch row, head) of a K or V
-        cache (``head``: its first element, ``skn``: the key stride) -> (offsets (KEYS, LPK),
-        live (KEYS, LPK))."""
-        key = tl.arange(0, KEYS)
-        d = tl.arange(0, LPK) * EPL
-        live = (key[:, None] < Nk) & (d[None, :] < HD)
-        return head + key[:, None] * skn + d[None, :], live
-
-    @triton.jit
-    def _prefetch_own(w_ptr, rows, row_ok, K, k_lo, k_hi, EPL: tl.constexpr,
-                      LINES: tl.constexpr):
-        """Prefetch 3: this GEMM program's weight slice W[rows, k_lo:k_hi] into L2. It runs
-        before the PDL wait: the weights do not depend on the kernel before, so they stream
-        from HBM while that kernel still runs and the K loop after the wait reads L2."""
-        offs, live = _weight_lines(rows, row_ok, K, k_lo, k_hi, EPL, LINES)
-        _prefetch_at(w_ptr + tl.where(live, offs, 0))
+                tl.inline_asm_elementwise("prefetch.global.L2 [$1];\n\tmov.u32 $0, 0;", "=r,l",
+                                          [at], dtype=tl.int32, is_pure=False, pack=1)
 
     @triton.jit
     def _enter(pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
         """Every kernel's start: prefetch the next GEMM's weights (independent of the kernel
         before, so before the wait); with programmatic dependent launch, wait for the kernel
         before this one to finish (its writes visible), then let the next one launch."""
-        _prefetch_l2(pf_ptr, pf_bytes, PREFETCH)  # 1, 2 (3 is the kernels' own, before this)
+        _prefetch_l2(pf_ptr, pf_bytes, PREFETCH)
         if PDL:
             tl.extra.cuda.gdc_wait()
             tl.extra.cuda.gdc_launch_dependents()
@@ -263,20 +224,17 @@ if triton is not None:
                        PREFETCH: tl.constexpr, PDL: tl.constexpr, ATTN: tl.constexpr = False,
                        KMASK: tl.constexpr = False, HPT: tl.constexpr = 1,
                        TPH: tl.constexpr = 1, HD: tl.constexpr = 16, BQ: tl.constexpr = 16,
-                       BD: tl.constexpr = 16, BKV: tl.constexpr = 16,
-                       PF_LINES: tl.constexpr = 1, EPL: tl.constexpr = 64):
+                       BD: tl.constexpr = 16, BKV: tl.constexpr = 16):
         """out (M, N) = [GELU](a @ W^T + b); split-K over axis 2 (deterministic sum). ATTN: out
         is the cross-attention's q (N = heads * HD), and the last tile of each head runs that
         head's attention over k / v into o (:func:`_attend_when_done`)."""
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         offs_n = pid_n * BN + tl.arange(0, BN)
         offs_m = pid_m * BM + tl.arange(0, BM)
         n_ok = offs_n < N
         k_lo = tl.program_id(2) * k_split
-        if PREFETCH == 3:
-            _prefetch_own(w_ptr, offs_n, n_ok, K, k_lo, k_lo + k_split, EPL, PF_LINES)
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, k_lo,
                         k_lo + k_split, BM, BN, BK)
         last = True
@@ -304,13 +262,13 @@ if triton is not None:
                     HD: tl.constexpr, SPLIT: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
                     BK: tl.constexpr, pf_ptr, pf_bytes, PREFETCH: tl.constexpr,
                     PDL: tl.constexpr, ATTN: tl.constexpr = False, CAUSAL: tl.constexpr = False,
-                    BQ: tl.constexpr = 16, BKV: tl.constexpr = 16,
-                    PF_LINES: tl.constexpr = 1, EPL: tl.constexpr = 64):
+                    BQ: tl.constexpr = 16, BKV: tl.constexpr = 16):
         """QKV projection. Program (t, m-tile, split): head t % heads of q, k or v (t // heads),
         with bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j]
         for row m = b * Na + j. Split-K over axis 2 (deterministic sum). ATTN: the last of a
         head's three tiles runs its self-attention over the cache into o (all M rows in one row
         tile; k / v caches with equal strides)."""
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         t = tl.program_id(0)
         pid_m = tl.program_id(1)
         offs_m = pid_m * BM + tl.arange(0, BM)
@@ -318,9 +276,6 @@ if triton is not None:
         dd = d < HD
         col = t * HD + d
         k_lo = tl.program_id(2) * k_split
-        if PREFETCH == 3:
-            _prefetch_own(w_ptr, col, dd, K, k_lo, k_lo + k_split, EPL, PF_LINES)
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, col, dd, M, K, k_lo, k_lo + k_split,
                         BM, BN, BK)
         last = True
@@ -395,20 +350,17 @@ if triton is not None:
                                 stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K, k_split,
                                 G: tl.constexpr, SPLIT: tl.constexpr, ATOMIC: tl.constexpr,
                                 BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
-                                pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr,
-                                PF_LINES: tl.constexpr = 1, EPL: tl.constexpr = 64):
+                                pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
         """x (M, N) fp32 += [gate *] (a @ W^T + b), a (M, K), W (N, K); split-K over axis 2.
         ATOMIC: each split adds its gated part into x with fp32 atomics (no partials, no
         reduction, but the order of the adds, so the last bits, vary from run to run)."""
+        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         pid_s = tl.program_id(2)
         offs_m = pid_m * BM + tl.arange(0, BM)
         offs_n = pid_n * BN + tl.arange(0, BN)
         k_lo = pid_s * k_split
-        if PREFETCH == 3:
-            _prefetch_own(w_ptr, offs_n, offs_n < N, K, k_lo, k_lo + k_split, EPL, PF_LINES)
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
         acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, offs_n < N, M, K, k_lo,
                         k_lo + k_split, BM, BN, BK)
         if SPLIT == 1:
@@ -492,75 +444,12 @@ if triton is not None:
                           n_free, heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr,
                           HD: tl.constexpr, BQ: tl.constexpr, BD: tl.constexpr,
                           BKV: tl.constexpr, pf_ptr, pf_bytes, PREFETCH: tl.constexpr,
-                          PDL: tl.constexpr, PF_KEYS: tl.constexpr = 1, PF_LPK: tl.constexpr = 1,
-                          EPL: tl.constexpr = 64):
-        """Program (b * heads + head): :func:`_attend` of that batch row and head. Prefetch 3:
-        first the head's keys and values into L2 (the context's are static; the action slots
-        the kernel before is writing come in whatever state, which is harmless)."""
-        pid = tl.program_id(0)
-        if PREFETCH == 3:
-            offs, live = _kv_lines((pid // heads) * skb + (pid % heads) * skh, Nk, skn, HD, EPL,
-                                   PF_KEYS, PF_LPK)
-            offs = tl.where(live, offs, 0)
-            _prefetch_at(k_ptr + offs)
-            _prefetch_at(v_ptr + offs)
+                          PDL: tl.constexpr):
+        """Program (b * heads + head): :func:`_attend` of that batch row and head."""
         _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+        pid = tl.program_id(0)
         _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, pid // heads,
                 pid % heads, Nq, Nk, n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
-
-
-    @triton.jit
-    def _cross_folded_kernel(h_ptr, stride_hm, z_ptr, szb, szd, szh, z0_ptr, sz0b, sz0h, u_ptr,
-                             sub, suh, suj, b_ptr, x_ptr, stride_xm, km_ptr, skm, Na, Lc, D,
-                             heads, scale, KMASK: tl.constexpr, BQ: tl.constexpr,
-                             BL: tl.constexpr, BK: tl.constexpr, BN: tl.constexpr, pf_ptr,
-                             pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
-        """The text/state cross-attention of head hh for the Na tokens of batch row b, program
-        b * heads + hh, with its q and output projections folded into the context (see
-        :meth:`FusedActionStep.fold_cross`): x[rows of b] += softmax((h Z + z0) * scale) U
-        (+ the output bias, added by head 0), h (M, D) the affine LayerNorm of x, Z (D, Lc)
-        and z0 (Lc) the head's keys pulled back through its q projection, U (Lc, D) its values
-        pushed through its slice of the output projection. fp32 atomics into x."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
-        pid = tl.program_id(0)
-        b = pid // heads
-        hh = pid % heads
-        offs_q = tl.arange(0, BQ)
-        q_ok = offs_q < Na
-        rows = b * Na + offs_q
-        j = tl.arange(0, BL)
-        j_ok = j < Lc
-        s = tl.zeros([BQ, BL], dtype=tl.float32)
-        zh = z_ptr + b * szb + hh * szh
-        for k0 in range(0, D, BK):
-            kk = k0 + tl.arange(0, BK)
-            a = tl.load(h_ptr + rows[:, None] * stride_hm + kk[None, :],
-                        mask=q_ok[:, None] & (kk[None, :] < D), other=0.0)
-            z = tl.load(zh + kk[:, None] * szd + j[None, :],
-                        mask=(kk[:, None] < D) & j_ok[None, :], other=0.0)  # (BK, BL)
-            s = tl.dot(a.to(z.dtype), z, s)
-        s = (s + tl.load(z0_ptr + b * sz0b + hh * sz0h + j, mask=j_ok, other=0.0)[None, :]) * scale
-        ok = j_ok[None, :]
-        if KMASK:
-            keep = tl.load(km_ptr + b * skm + j, mask=j_ok, other=0)
-            ok = ok & (keep != 0)[None, :]
-        s = tl.where(ok, s, float("-inf"))
-        mx = tl.max(s, 1)
-        mx = tl.where(mx == float("-inf"), 0.0, mx)  # a row with no readable key: zeros
-        pr = tl.exp(s - mx[:, None])
-        tot = tl.sum(pr, 1)
-        uh = u_ptr + b * sub + hh * suh
-        pr = (pr / tl.where(tot > 0, tot, 1.0)[:, None]).to(u_ptr.dtype.element_ty)
-        for n0 in range(0, D, BN):
-            nn = n0 + tl.arange(0, BN)
-            n_ok = nn < D
-            u = tl.load(uh + j[:, None] * suj + nn[None, :], mask=j_ok[:, None] & n_ok[None, :],
-                        other=0.0)  # (BL, BN)
-            o = tl.dot(pr, u)
-            if hh == 0:
-                o += tl.load(b_ptr + nn, mask=n_ok, other=0.0).to(tl.float32)[None, :]
-            tl.atomic_add(x_ptr + rows[:, None] * stride_xm + nn[None, :], o,
-                          mask=q_ok[:, None] & n_ok[None, :], sem="relaxed")
 
 
 class _Workspace:
@@ -593,8 +482,7 @@ class _Launch:
 
 
 class _Prefetches:
-    """The step's GEMM weights in launch order: each kernel prefetches the next GEMM's
-    (prefetch 1, 2), or its own operands (3: the launch sizes of :meth:`FusedActionStep._own`)."""
+    """The step's GEMM weights in launch order: each kernel prefetches the next GEMM's."""
 
     def __init__(self, weights: list, on: int):
         self.weights, self.on, self.i = weights, on, 0
@@ -603,8 +491,6 @@ class _Prefetches:
         """Kernel arguments; ``gemm``: this kernel runs the current GEMM (then the next is
         the one after it)."""
         self.i += int(gemm)
-        if self.on == 3:  # each kernel prefetches its own operands (launch args of its own)
-            return {"pf_ptr": self.weights[0], "pf_bytes": 0, "PREFETCH": 3}
         w = self.weights[self.i] if self.on and self.i < len(self.weights) else None
         if w is None:
             return {"pf_ptr": self.weights[0], "pf_bytes": 0, "PREFETCH": 0}
@@ -632,10 +518,6 @@ class FusedActionStep:
                              f"not contiguous: {bad[:4]}")
         self.model = model
         self.blocks = blocks or Blocks()
-        if self.blocks.fold_cross and self.blocks.prefetch in (1, 2):
-            raise ValueError(f"Blocks.fold_cross=1 skips the cross-attention's two GEMMs whose "
-                             f"weights prefetch={self.blocks.prefetch} fetches; use prefetch 0 "
-                             f"or 3 with it")
         dev = next(model.parameters()).device
         if self.blocks.prefetch and (dev.type != "cuda" or os.environ.get("TRITON_INTERPRET")
                                      == "1"):
@@ -653,13 +535,10 @@ class FusedActionStep:
         # the step's input (action encoders, time MLP and modulation) and output (norm, heads)
         # work is some 40 small eager kernels; compiled, inductor fuses them into a few
         self._inputs, self._outputs = self._step_inputs, self._step_outputs
-        self._fold = self._fold_layers
         if compile_io:
             opts = {"triton.enable_pdl": True} if self.pdl else None
             self._inputs = torch.compile(self._step_inputs, dynamic=False, options=opts)
             self._outputs = torch.compile(self._step_outputs, dynamic=False, options=opts)
-            self._fold = torch.compile(self._fold_layers, dynamic=False, options=opts)
-        self._folded = (None, None)  # (weak reference to the cache, its fold_cross)
 
     def _step_inputs(self, actions, act_sigma, counts, ctx_mask, cross: bool):
         """-> x (M, D) fp32 residual stream, mod (M, 6 D) adaLN bases (columns c * D +
@@ -673,42 +552,6 @@ class FusedActionStep:
         x = xa.reshape(B * Na, D).to(torch.float32, copy=True)
         kmask = ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
         return x, mod, emb_a, kmask
-
-    def fold_cross(self, cache) -> list:
-        """The action cross-attention's projections folded into this call's context keys and
-        values, per layer (None without cross-attention): (Z (B, D, heads, Lc), z0 (B, heads,
-        Lc) fp32, U (B, heads, Lc, D)) with, per batch row b, head h and context token j,
-
-            Z[b, :, h, j] = W_cq,h^T k[b, h, j],   z0[b, h, j] = b_cq,h . k[b, h, j],
-            U[b, h, j, :] = W_co,h v[b, h, j],
-
-        so that head h's scores are (norm_x(x) Z + z0) / sqrt(hd) and the sublayer's output
-        sum_h softmax_h(...) U_h + b_co: the same function (there is no q norm in the
-        cross-attention) as one small kernel a layer instead of two GEMMs and an attention
-        (``Blocks(fold_cross=1)``). Z and U take 1.6 MB a layer and row for the paper preset,
-        against 12.6 MB for W_cq and W_co. Computed once a call (the step caches it for the
-        cache object it was given)."""
-        held, folded = self._folded
-        if held is not None and held() is cache:
-            return folded
-        folded = self._fold(cache.ck, cache.cv)
-        self._folded = (weakref.ref(cache), folded)
-        return folded
-
-    def _fold_layers(self, cks, cvs) -> list:
-        m = self.m
-        H, hd, D = m.heads, m.head_dim, m.action_dim
-        out = []
-        for layer, k, v in zip(self.model.layers, cks, cvs, strict=True):
-            ex = layer.action
-            if not ex.cross:
-                out.append(None)
-                continue
-            z = torch.einsum("hdc,bhjd->bchj", ex.cq.weight.view(H, hd, D), k)
-            z0 = torch.einsum("hd,bhjd->bhj", ex.cq.bias.view(H, hd).float(), k.float())
-            u = torch.einsum("bhjd,chd->bhjc", v, ex.co.weight.view(D, H, hd))
-            out.append((z.contiguous(), z0.contiguous(), u.contiguous()))
-        return out
 
     def _step_outputs(self, x, emb_a, counts):
         """x (M, D) fp32 after the last layer -> {stream: velocity (B_s, H, dim_s)}."""
@@ -783,22 +626,6 @@ class FusedActionStep:
                 "KMASK": km is not None, "HD": self.m.head_dim, "BQ": _pow2(Nq),
                 "BD": _pow2(self.m.head_dim), "BKV": min(self.blocks.bkv, _pow2(Nk))}
 
-    def _own(self, w: torch.Tensor, shape: _Launch) -> dict:
-        """Prefetch 3: the line count of a GEMM program's weight slice (K split x 128-byte
-        lines of ``w``'s elements); {} otherwise."""
-        if self.blocks.prefetch != 3:
-            return {}
-        epl = 128 // w.element_size()
-        return {"PF_LINES": _pow2(triton.cdiv(shape.k_split, epl), 1), "EPL": epl}
-
-    def _own_kv(self, attn: dict) -> dict:
-        """Prefetch 3: the key and line counts of an attention program's keys / values."""
-        if self.blocks.prefetch != 3:
-            return {}
-        epl = 128 // attn["k_ptr"].element_size()
-        return {"PF_KEYS": _pow2(attn["Nk"], 1), "PF_LPK": _pow2(triton.cdiv(attn["HD"], epl), 1),
-                "EPL": epl}
-
     def _fusable(self, M: int, bn: int | None = None) -> bool:
         """Attention can run in a GEMM's tail: one row tile, and column tiles of ``bn`` that
         hold whole heads or split them evenly (None: one head per tile, as in the QKV GEMM)."""
@@ -821,8 +648,7 @@ class FusedActionStep:
             a, a.stride(0), lin.weight, lin.bias, out, out.stride(0), ws.ws, ws.locks, M, N, K,
             s.k_split, o_ptr=ws.o, hlock_ptr=ws.head_locks, GELU=gelu, SPLIT=s.split,
             BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **attn, **pf.args(True), **self._own(lin.weight, s),
-            **self._launch)
+            num_stages=bl.num_stages, **attn, **pf.args(True), **self._launch)
 
     def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch, pf):
         """x += [gate column ``gate`` of mod + modp] * lin(a); ``gate`` -1: no gate."""
@@ -833,8 +659,7 @@ class FusedActionStep:
             a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), mod, mod.stride(0), modp,
             ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bool(bl.atomic),
             BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **pf.args(True), **self._own(lin.weight, s),
-            **self._launch)
+            num_stages=bl.num_stages, **pf.args(True), **self._launch)
 
     def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch, pf, attn: dict, fuse: bool):
         """q -> ws.q, k / v -> the cache's action slots; ``fuse``: and the self-attention
@@ -851,25 +676,13 @@ class FusedActionStep:
             QK_NORM=m.qk_norm, HD=m.head_dim, SPLIT=s.split, BM=self._bm(M),
             BN=_pow2(m.head_dim), BK=bl.bk, ATTN=fuse, CAUSAL=m.causal_actions, BQ=attn["BQ"],
             BKV=attn["BKV"], num_warps=bl.num_warps, num_stages=bl.num_stages,
-            **pf.args(True), **self._own(ex.qkv.weight, s), **self._launch)
-
-    def _cross_folded(self, h, fold, bias, x, kmask, B: int, Na: int, pf):
-        """x += the cross-attention sublayer of h = norm_x(x), from :meth:`fold_cross`."""
-        z, z0, u = fold
-        Bz, D, heads, Lc = z.shape
-        _cross_folded_kernel[(B * heads,)](
-            h, h.stride(0), z, z.stride(0), z.stride(1), z.stride(2), z0, z0.stride(0),
-            z0.stride(1), u, u.stride(0), u.stride(1), u.stride(2), bias, x, x.stride(0),
-            x if kmask is None else kmask, 0 if kmask is None else kmask.stride(0), Na, Lc, D,
-            heads, 1.0 / math.sqrt(self.m.head_dim), KMASK=kmask is not None, BQ=_pow2(Na),
-            BL=_pow2(Lc), BK=min(self.blocks.bk, _pow2(D)), BN=min(128, _pow2(D)),
-            num_warps=self.blocks.num_warps, num_stages=2, **pf.args(False), **self._launch)
+            **pf.args(True), **self._launch)
 
     def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool, pf):
         """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`)."""
         _attention_kernel[(B * self.m.heads,)](
             q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal, num_warps=self.blocks.num_warps,
-            num_stages=2, **attn, **pf.args(False), **self._own_kv(attn), **self._launch)
+            num_stages=2, **attn, **pf.args(False), **self._launch)
 
     # --- the step ------------------------------------------------------------------------------
     @torch.no_grad()
@@ -898,7 +711,6 @@ class FusedActionStep:
             raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
         ws = self._workspace(M, emb_a.dtype, x.device)
         plan, bl = self._plan(M), self.blocks
-        folded = self.fold_cross(cache) if bl.fold_cross and cache.ck[0] is not None else None
         pf = _Prefetches([lin.weight for layer in model.layers for lin in _gemms(layer.action)],
                          self.blocks.prefetch)
         fuse_self, fuse_cross = self._fusable(M), self._fusable(M, bl.bn)
@@ -913,10 +725,7 @@ class FusedActionStep:
             if not fuse_self:
                 self._attention(ws.q, ws.o, B, own, n_ctx, self.m.causal_actions, pf)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"], pf)
-            if ex.cross and folded is not None:
-                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, pf)
-                self._cross_folded(ws.h, folded[i], ex.co.bias, x, kmask, B, Na, pf)
-            elif ex.cross:
+            if ex.cross:
                 self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, pf)
                 ck, cv = cache.ck[i], cache.cv[i]
                 cross = self._attn_args(ck, cv, kmask, Na, ck.shape[2])

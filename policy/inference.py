@@ -96,7 +96,7 @@ class ActionSampler:
     def __init__(self, model: UniWAM, tokenizer, steps: int = 10, mode: str = "eager",
                  use_cache: bool = True, static_kv: bool | None = None, pdl: bool | None = None,
                  fused_blocks=None, prefill_streams: bool | None = None,
-                 overlap_first_step: bool = False, first_step_priority: int = -1):
+                 overlap_first_step: bool | None = None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         dev = next(model.parameters()).device
@@ -121,12 +121,14 @@ class ActionSampler:
                                and dev.type == "cuda" and model.arch != "separate"
                                and model.cfg.model.n_learnable > 0)
         self.prefill_streams = bool(prefill_streams)
-        if overlap_first_step and not (mode == "fused+cudagraph" and self.prefill_streams):
+        can_overlap = mode == "fused+cudagraph" and self.prefill_streams
+        if overlap_first_step and not can_overlap:
             raise ValueError(f"overlap_first_step=True needs mode 'fused+cudagraph' with the "
                              f"two-stream prefill (prefill_streams=True); got mode {mode!r}, "
                              f"prefill_streams={self.prefill_streams}")
+        if overlap_first_step is None:  # on where measured to help (H100 and H200)
+            overlap_first_step = can_overlap
         self.overlap_first_step = bool(overlap_first_step)
-        self.first_step_priority = int(first_step_priority)
         self._first_streams: dict = {}
         self.model, self.tokenizer, self.steps, self.mode = model, tokenizer, steps, mode
         self.use_cache, self.static_kv, self.pdl = use_cache, bool(static_kv), bool(pdl)
@@ -203,7 +205,8 @@ class ActionSampler:
         dev = a_sig.device
         main = torch.cuda.current_stream(dev)
         if dev not in self._first_streams:
-            self._first_streams[dev] = torch.cuda.Stream(dev, priority=self.first_step_priority)
+            # default priority: the highest was no faster (23.70 against 23.60 ms, H200)
+            self._first_streams[dev] = torch.cuda.Stream(dev)
         first = self._first_streams[dev]
         first.wait_stream(main)  # the encoded frame, the noise with its prefix, the sigmas
         done = [torch.cuda.Event() for _ in self.model.layers]

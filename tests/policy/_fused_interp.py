@@ -9,12 +9,9 @@ import os
 import sys
 
 import torch
-import triton
-import triton.language as tl
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _inputs import model_inputs  # noqa: E402
-from uniwam_policy import fused  # noqa: E402
 from uniwam_policy.config import get_preset  # noqa: E402
 from uniwam_policy.flow import euler_sample  # noqa: E402
 from uniwam_policy.fused import Blocks, FusedActionStep  # noqa: E402
@@ -58,7 +55,7 @@ def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool 
     sig = torch.full((3, H), 0.6)
     sig[:, :2] = 0.0  # a committed prefix: clean tokens, another modulation
     ref = m.action_step(ref_cache, inp["actions"], sig)
-    step = FusedActionStep(m, blocks)
+    step = FusedActionStep(m)
     out = step(cache, inp["actions"], sig)
     for s in ref:
         scale = float(ref[s].abs().max())
@@ -75,7 +72,7 @@ def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool 
 
 
 @torch.no_grad()
-def check_wait_layer(blocks: Blocks | None = None) -> None:
+def check_wait_layer() -> None:
     """The step reads no layer's self-attention K/V before ``wait_layer(i)``, and nothing of
     the cache before ``wait_layer(0)`` (which also stands for the context mask and all layers'
     cross-attention K/V, made before the prefill's layers): it runs on a cache of garbage that
@@ -85,7 +82,7 @@ def check_wait_layer(blocks: Blocks | None = None) -> None:
     H = cfg.model.horizon
     sig = torch.full((3, H), 0.6)
     true = m.prefill(**args, reserve=H)
-    ref = FusedActionStep(m, blocks)(m.prefill(**args, reserve=H), inp["actions"], sig)
+    ref = FusedActionStep(m)(m.prefill(**args, reserve=H), inp["actions"], sig)
     cache = m.prefill(**args, reserve=H)
     order = []
 
@@ -104,14 +101,14 @@ def check_wait_layer(blocks: Blocks | None = None) -> None:
                 a.copy_(b)
 
     scramble()
-    out = FusedActionStep(m, blocks)(cache, inp["actions"], sig, wait_layer=fill)
+    out = FusedActionStep(m)(cache, inp["actions"], sig, wait_layer=fill)
     assert order == list(range(len(m.layers))), order
     for s in ref:
         err = float((out[s] - ref[s]).abs().max())
         assert err < 2e-5, f"{s}: filled-in-layer-by-layer vs whole cache max |diff| {err}"
     # and the check can fail: a hook that fills layer i one layer late changes the result
     scramble()
-    late = FusedActionStep(m, blocks)(cache, inp["actions"], sig,
+    late = FusedActionStep(m)(cache, inp["actions"], sig,
                                       wait_layer=lambda i: fill(max(i - 1, 0)))
     assert max(float((late[s] - ref[s]).abs().max()) for s in ref) > 1e-3
 
@@ -160,91 +157,11 @@ def check_errors() -> None:
     else:
         raise AssertionError("Blocks(bk=48) was accepted")
     try:
-        FusedActionStep(m, Blocks(prefetch=2, fold_cross=1))
-    except ValueError as e:
-        assert "fold_cross" in str(e) and "prefetch=2" in str(e), e
-    else:
-        raise AssertionError("fold_cross with the next-GEMM prefetch was accepted")
-    try:
         FusedActionStep(m, Blocks(prefetch=1))
     except ValueError as e:
         assert "prefetch" in str(e) and "interpreter" in str(e), e
     else:
         raise AssertionError("an L2 prefetch (inline PTX) was accepted on the interpreter")
-
-
-@triton.jit
-def _probe_weight_lines(off_ptr, live_ptr, rows0, row_hi, K, k_lo, k_hi, R: tl.constexpr,
-                        EPL: tl.constexpr, LINES: tl.constexpr):
-    rows = rows0 + tl.arange(0, R)
-    offs, live = fused._weight_lines(rows, rows < row_hi, K, k_lo, k_hi, EPL, LINES)
-    i = tl.arange(0, R)[:, None] * LINES + tl.arange(0, LINES)[None, :]
-    tl.store(off_ptr + i, offs)
-    tl.store(live_ptr + i, live.to(tl.int8))
-
-
-@triton.jit
-def _probe_kv_lines(off_ptr, live_ptr, head, Nk, skn, HD: tl.constexpr, EPL: tl.constexpr,
-                    KEYS: tl.constexpr, LPK: tl.constexpr):
-    offs, live = fused._kv_lines(head, Nk, skn, HD, EPL, KEYS, LPK)
-    i = tl.arange(0, KEYS)[:, None] * LPK + tl.arange(0, LPK)[None, :]
-    tl.store(off_ptr + i, offs)
-    tl.store(live_ptr + i, live.to(tl.int8))
-
-
-def _lines_cover(offs, live, epl: int, want: set[int], what: str) -> None:
-    """The live lines (EPL elements from each offset) hold every wanted element and start on
-    wanted elements only (no line of another program's slice)."""
-    starts = offs[live.bool()].tolist()
-    stray = [o for o in starts if o not in want]
-    assert not stray, f"{what}: lines start outside the slice at {stray[:4]}"
-    got = {o + j for o in starts for j in range(epl)} & want
-    assert got == want, f"{what}: {len(want - got)} of {len(want)} elements not prefetched"
-
-
-@torch.no_grad()
-def check_own_lines() -> None:
-    """Prefetch 3's addresses (a GPU-only option: the prefetch itself is inline PTX): for every
-    program of every GEMM of the tiny preset's step, the lines it prefetches are exactly its
-    weight slice; for an attention program, exactly its head's keys / values."""
-    cfg, m, inp, args = _setup()
-    step = FusedActionStep(m)
-    step.blocks = Blocks(prefetch=3, bn=16, bk=16)  # launch sizes only: no kernel runs with it
-    M = sum(COUNTS.values()) * m.action_tokens(cfg.model.horizon)
-    plan = step._plan(M)
-    ex, hd = m.layers[0].action, cfg.model.head_dim
-    for name, lin in (("qkv", ex.qkv), ("cq", ex.cq), ("up", ex.ffn[0]), ("o", ex.o),
-                      ("co", ex.co), ("down", ex.ffn[2])):
-        s, w = plan[name], lin.weight
-        N, K = w.shape
-        own = step._own(w, s)
-        epl, lines = own["EPL"], own["PF_LINES"]
-        R = fused._pow2(hd) if name == "qkv" else step.blocks.bn
-        for t in range(s.n_tiles):
-            rows0, row_hi = (t * hd, (t + 1) * hd) if name == "qkv" else (t * R, N)
-            for sp in range(s.split):
-                k_lo, k_hi = sp * s.k_split, min((sp + 1) * s.k_split, K)
-                offs = torch.empty(R * lines, dtype=torch.int64)
-                live = torch.empty(R * lines, dtype=torch.int8)
-                _probe_weight_lines[(1,)](offs, live, rows0, row_hi, K, k_lo,
-                                          (sp + 1) * s.k_split, R=R, EPL=epl, LINES=lines)
-                want = {r * K + k for r in range(rows0, min(rows0 + R, row_hi, N))
-                        for k in range(k_lo, k_hi)}
-                _lines_cover(offs, live, epl, want, f"{name} tile {t} split {sp}")
-    cache = m.prefill(**args, reserve=m.action_tokens(cfg.model.horizon))
-    kc = cache.k[0]
-    B, heads, Nk, HD = kc.shape
-    own = step._own_kv(step._attn_args(kc, cache.v[0], None, 1, Nk))
-    keys, lpk, epl = own["PF_KEYS"], own["PF_LPK"], own["EPL"]
-    for b in range(B):
-        for h in range(heads):
-            head = b * kc.stride(0) + h * kc.stride(1)
-            offs = torch.empty(keys * lpk, dtype=torch.int64)
-            live = torch.empty(keys * lpk, dtype=torch.int8)
-            _probe_kv_lines[(1,)](offs, live, head, Nk, kc.stride(2), HD=HD, EPL=epl,
-                                  KEYS=keys, LPK=lpk)
-            want = {head + n * kc.stride(2) + d for n in range(Nk) for d in range(HD)}
-            _lines_cover(offs, live, epl, want, f"keys of row {b} head {h}")
 
 
 CASES = {
@@ -267,14 +184,7 @@ CASES = {
     "fuse_attn": lambda: check_step(None, Blocks(fuse_attn=1), packed=True),
     "fuse_attn_tiles": lambda: check_step(None, Blocks(fuse_attn=1, split_all=1, bn=16, bk=16)),
     "fuse_attn_wide": lambda: check_step(None, Blocks(fuse_attn=1, bn=64)),
-    "own_lines": check_own_lines,
     "wait_layer": check_wait_layer,
-    "wait_layer_fold": lambda: check_wait_layer(Blocks(fold_cross=1, atomic=1)),
-    # the cross-attention folded into the context (one kernel, atomics): default and partial
-    # tiles, a padded instruction (the key mask) in both
-    "fold_cross": lambda: check_step(None, Blocks(fold_cross=1), repeatable=False, packed=True),
-    "fold_cross_tiles": lambda: check_step(None, Blocks(fold_cross=1, bm=16, bn=16, bk=32),
-                                           repeatable=False),
     "euler": check_euler,
     "errors": check_errors,
 }

@@ -38,7 +38,7 @@ def test_lists_keep_a_tile_spec_whole(bench):
 
 def test_mode_options_pick_tiles_and_the_two_stream_prefill(bench):
     """``[streams=1]`` selects the two-stream prefill in any compiled static-KV mode, and
-    ``[overlap=1]`` / ``[prio=0]`` the overlapped first step; the other bracket items are the
+    ``[overlap=1]`` the overlapped first step; the other bracket items are the
     fused step's tiles, refused where the fused step is not run."""
     import torch
     from uniwam_policy.config import get_preset
@@ -59,9 +59,7 @@ def test_mode_options_pick_tiles_and_the_two_stream_prefill(bench):
         bench._sampler(model, tok, 2, "compilefull[streams=1,bn=64]", None)
     with pytest.raises(ValueError, match="prefill_streams=True .*not 'eager'"):
         bench._sampler(model, tok, 2, "eager[streams=1]", None)
-    # [overlap=1]: the first Euler step beside the prefill (the fused mode's; refused here),
-    # [prio=0]: its stream at the default priority
+    # [overlap=1]: the first Euler step beside the prefill (the fused mode's; refused here)
     with pytest.raises(ValueError, match="overlap_first_step=True needs mode 'fused"):
         bench._sampler(model, tok, 2, "compilefull[streams=1,overlap=1]", None)
-    assert bench._sampler(model, tok, 2, "compilefull[prio=0]", None).first_step_priority == 0
-    assert bench._sampler(model, tok, 2, "compilefull", None).first_step_priority == -1
+    assert not bench._sampler(model, tok, 2, "compilefull[overlap=0]", None).overlap_first_step

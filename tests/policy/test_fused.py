@@ -30,15 +30,12 @@ def test_fused_step_matches_the_model():
     several tiles, fp32-atomic split-K, split-K in every GEMM, a head dim that is no power of
     two (QKV tiles wider than a head, as in the small preset), a layer without cross-attention /
     causal mask / qk-norm, attention run in the GEMM tails (a head per tile, over two tiles, two
-    heads per tile), the lines prefetch 3 pulls into L2 (each program's own weight slice and
-    keys / values), a step that may read layer i's cache only after its ``wait_layer(i)``
-    hook, the cross-attention folded into the context (one kernel a layer), a 3-step Euler
-    loop with a committed prefix, and the errors for what the
+    heads per tile), a step that may read layer i's cache only after its ``wait_layer(i)``
+    hook, a 3-step Euler loop with a committed prefix, and the errors for what the
     kernels do not support."""
     cases = ("default", "one_split", "row_tiles", "atomic", "split_all", "hd24",
              "hd24_split_fuse", "plain", "fuse_attn", "fuse_attn_tiles", "fuse_attn_wide",
-             "own_lines", "wait_layer", "wait_layer_fold", "fold_cross", "fold_cross_tiles",
-             "euler", "errors")
+             "wait_layer", "euler", "errors")
     r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.split() == [w for c in cases for w in ("ok", c)], r.stdout
@@ -79,8 +76,8 @@ def test_tile_specs():
             Blocks.from_spec(bad)
     with pytest.raises(ValueError, match=r"Blocks.atomic must be one of \(0, 1\), got 2"):
         Blocks.from_spec("atomic=2")
-    with pytest.raises(ValueError, match=r"Blocks.prefetch must be one of \(0, 1, 2, 3\), got 4"):
-        Blocks(prefetch=4)
+    with pytest.raises(ValueError, match=r"Blocks.prefetch must be one of \(0, 1, 2\), got 3"):
+        Blocks(prefetch=3)
 
 
 def test_refuses_weights_the_kernels_would_misread():
