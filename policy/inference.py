@@ -87,6 +87,12 @@ def capture_graph(fn, warmup: int = 2):
     return g, out
 
 
+def euler_update(x: dict, v: dict, dt: torch.Tensor) -> dict:
+    """One Euler step per stream in fp32: x + dt * v. ``dt`` is a 0-d fp32 tensor, so one
+    compiled graph serves every step (a Python float would be specialised per step)."""
+    return {s: x[s] + dt * v[s].float() for s in x}
+
+
 def pdl_supported(device: torch.device) -> bool:
     """Programmatic dependent launch needs a CUDA device of compute capability 9.0+ (Hopper)."""
     return device.type == "cuda" and torch.cuda.get_device_capability(device)[0] >= 9
@@ -138,6 +144,8 @@ class ActionSampler:
         self._encode = tokenizer.encode_current
         self._prefill = model.prefill
         self._step = model.action_step
+        self._update = euler_update
+        self._tables: dict = {}
         if mode == "compile":  # report: encoder, prefill and cached step compiled separately
             self._encode = torch.compile(tokenizer.encode_current, mode="reduce-overhead")
             self._prefill = torch.compile(model.prefill, mode="reduce-overhead")
@@ -160,6 +168,9 @@ class ActionSampler:
                 from torch._inductor import list_mode_options
 
                 opts = {**list_mode_options("max-autotune-no-cudagraphs"), **opts}
+            # the Euler update and its sigma tables as one fused kernel a step instead of ~7
+            self._update = torch.compile(euler_update, dynamic=False,
+                                         options={"triton.enable_pdl": True} if self.pdl else {})
             if mode == "fused+cudagraph":
                 from .fused import FusedActionStep
 
@@ -196,6 +207,20 @@ class ActionSampler:
         """The prefill as this sampler runs it (its compiled form and packed context K/V)."""
         return self._prefill(counts, lat, text_ids, text_mask, state, state_valid,
                              reserve=reserve, ctx_kv=self._ctx_kv)
+
+    def _sigma_tables(self, B: int, Hz: int, P: int, dev: torch.device):
+        """-> sigma (steps, B, Hz) fp32, each step's noise level of the actions (0 on the
+        committed prefix), and dt (steps,) fp32, sigma_{i+1} - sigma_i. Made once per shape,
+        outside any graph capture (a capture is always preceded by warm-up calls)."""
+        key = (B, Hz, P, dev)
+        if key not in self._tables:
+            s = torch.tensor(self.sigmas, dtype=torch.float32)
+            sigma = s[:-1, None, None].expand(self.steps, B, Hz).clone()
+            sigma[:, :, :P] = 0.0
+            dt = torch.tensor([b - a for a, b in zip(self.sigmas, self.sigmas[1:])],
+                              dtype=torch.float32)  # rounded once, as a Python float would be
+            self._tables[key] = (sigma.to(dev), dt.to(dev))
+        return self._tables[key]
 
     def _prefill_beside_first_step(self, args, reserve: int, x, a_sig):
         """The prefill on this stream (and its side stream), and the first Euler step on a
@@ -243,17 +268,11 @@ class ActionSampler:
         if P:
             for s in x:
                 x[s][:, :P] = prefix[s][:, :P].float()
-
-        def sigma(i):  # (B, Hz) the actions' noise level at step i; 0 on the committed prefix
-            a_sig = torch.full((B, Hz), self.sigmas[i], device=lat.device, dtype=torch.float32)
-            if P:
-                a_sig[:, :P] = 0.0
-            return a_sig
-
+        sigma, dt = self._sigma_tables(B, Hz, P, lat.device)
         v_first = None
         if self.use_cache and self.overlap_first_step:
             cache, v_first = self._prefill_beside_first_step(args, self.kv_reserve(Hz), x,
-                                                             sigma(0))
+                                                             sigma[0])
         elif self.use_cache:
             cache = self.prefill(*args, reserve=self.kv_reserve(Hz))
         # Joint layouts ("unified", "concat"): a row whose other stream is not run in this call is
@@ -264,17 +283,16 @@ class ActionSampler:
         pinned = [(s, other_stream(s)) for s in x if lay.joint and not counts.get(other_stream(s))]
         eps_other = {(s, o): lay.get(s, o, x[s]).clone() for s, o in pinned}
         for i in range(self.steps):
-            s_now, s_next = self.sigmas[i], self.sigmas[i + 1]
-            a_sig = sigma(i)
+            a_sig = sigma[i]
             if i == 0 and v_first is not None:
                 v = v_first
             elif self.use_cache:
                 v = self._step(cache, x, a_sig)
             else:
                 v = model(counts, lat, x, a_sig, text_ids, text_mask, state, state_valid)[1]
-            x = {s: x[s] + (s_next - s_now) * v[s].float() for s in x}
+            x = self._update(x, v, dt[i])
             for s, o in pinned:
-                lay.put(s, o, x[s], s_next * eps_other[(s, o)])
+                lay.put(s, o, x[s], self.sigmas[i + 1] * eps_other[(s, o)])
             if P:
                 for s in x:
                     x[s][:, :P] = prefix[s][:, :P].float()
