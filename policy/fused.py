@@ -22,12 +22,13 @@ that arrives last at the tile's counter sums the partials in split order and run
 adds each split into the residual with fp32 atomics: 12 % faster a step, but the order of the
 adds, and so the last bits, change from run to run.
 
-Options, off (``Blocks``; each measured slower on an H100, 2026-12-22,
-``benchmarks/results/fused_H100.json``): ``split_all`` splits K in the QKV and up-projection
-GEMMs too (2.36 against 2.06 ms a step); ``fuse_attn`` runs each head's attention in the tail of
-the GEMM that produces its q (the last of the head's tiles to finish), where all rows fit one row
-tile (2.50 ms); ``prefetch`` starts every kernel with L2 prefetches of the next GEMM's weights
-(2.13 ms by line, 2.52 ms bulk).
+Tried and removed, each slower on the GPU (``benchmarks/results/fused_H100.json``,
+``fused_overlap_2026-12-22.json``; the code is in the history at 1aa1bd8 and 38846bc): split-K
+in the QKV and up-projection GEMMs too (2.36 against 2.06 ms a step, H100); each head's attention
+in the tail of the GEMM that makes its q (2.50 ms); L2 prefetches of the next GEMM's weights
+(2.13 / 2.52 ms), or of each kernel's own operands, before the PDL wait (1.83 against 1.65 ms,
+H200); the cross-attention's projections folded into the context keys / values, one kernel for
+the sublayer (2.02-2.52 against 1.80 ms, H100: 1.5M fp32 atomic adds a layer).
 
 A first version fused each LayerNorm into the next GEMM's prologue (8 kernels a layer). It was
 slower (3.3 ms a step): every GEMM program re-read the fp32 rows and both modulation rows of
@@ -43,7 +44,6 @@ Tests run these kernels on CPU through Triton's interpreter (``TRITON_INTERPRET=
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, fields
 
 import torch
@@ -72,9 +72,6 @@ class Blocks:
     num_warps: int = 4
     num_stages: int = 4
     atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
-    split_all: int = 0  # 1: the QKV and up-projection GEMMs split K as well (deterministic sum)
-    prefetch: int = 0  # L2 prefetch of the next GEMM's weights: 0 off, 1 by line, 2 bulk (sm90)
-    fuse_attn: int = 0  # 1: attention in the QKV / cross-q GEMM's tail (all rows in one tile)
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -94,11 +91,8 @@ class Blocks:
             v = getattr(self, name)
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1)), ("split_all", (0, 1)), ("prefetch", (0, 1, 2)),
-                            ("fuse_attn", (0, 1))):
-            if getattr(self, name) not in valid:
-                raise ValueError(f"Blocks.{name} must be one of {valid}, got "
-                                 f"{getattr(self, name)}")
+        if self.atomic not in (0, 1):
+            raise ValueError(f"Blocks.atomic must be one of (0, 1), got {self.atomic}")
         if self.target_ctas < 1 or self.num_warps < 1 or self.num_stages < 1:
             raise ValueError(f"Blocks counts must be >= 1, got {self}")
 
@@ -110,47 +104,9 @@ def _pow2(n: int, lo: int = 16) -> int:
 if triton is not None:
 
     @triton.jit
-    def _prefetch_l2(pf_ptr, pf_bytes, PREFETCH: tl.constexpr):
-        """Start pulling this program's share of the ``pf_bytes`` bytes at ``pf_ptr`` (the next
-        GEMM's weights) into L2; nothing waits for it. The step is latency-bound with HBM mostly
-        idle, so the next kernel's weight reads become L2 hits at no cost to this one.
-        PREFETCH 1: one ``prefetch.global.L2`` per 128-byte line; 2: ``cp.async.bulk.prefetch``
-        of 4 KiB pieces (sm90). Inline PTX: not for the CPU interpreter."""
-        if PREFETCH == 1:
-            _prefetch_share(pf_ptr, pf_bytes, 128, 128, False)
-        elif PREFETCH == 2:
-            _prefetch_share(pf_ptr, pf_bytes, 32, 4096, True)
-
-    @triton.jit
-    def _prefetch_share(pf_ptr, pf_bytes, LANES: tl.constexpr, PIECE: tl.constexpr,
-                        BULK: tl.constexpr):
-        """This program's contiguous share of the bytes, LANES pieces of PIECE bytes at a time."""
-        n0 = tl.num_programs(0)
-        n1 = tl.num_programs(1)
-        pid = tl.program_id(0) + n0 * (tl.program_id(1) + n1 * tl.program_id(2))
-        nprog = n0 * n1 * tl.num_programs(2)
-        share = tl.cdiv(tl.cdiv(pf_bytes, nprog), LANES * PIECE) * (LANES * PIECE)
-        lo = pid * share
-        base = pf_ptr.to(tl.pointer_type(tl.int8))
-        for off in range(lo, tl.minimum(lo + share, pf_bytes), LANES * PIECE):
-            offs = off + tl.arange(0, LANES) * PIECE
-            live = offs < pf_bytes
-            at = base + tl.where(live, offs, 0)
-            if BULK:  # sizes: multiples of 16 bytes (pf_bytes is, see _Prefetches.args)
-                size = tl.where(live, tl.minimum(pf_bytes - offs, PIECE), 16)
-                tl.inline_asm_elementwise(
-                    "cp.async.bulk.prefetch.L2.global [$1], $2;\n\tmov.u32 $0, 0;", "=r,l,r",
-                    [at, size], dtype=tl.int32, is_pure=False, pack=1)
-            else:
-                tl.inline_asm_elementwise("prefetch.global.L2 [$1];\n\tmov.u32 $0, 0;", "=r,l",
-                                          [at], dtype=tl.int32, is_pure=False, pack=1)
-
-    @triton.jit
-    def _enter(pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
-        """Every kernel's start: prefetch the next GEMM's weights (independent of the kernel
-        before, so before the wait); with programmatic dependent launch, wait for the kernel
-        before this one to finish (its writes visible), then let the next one launch."""
-        _prefetch_l2(pf_ptr, pf_bytes, PREFETCH)
+    def _enter(PDL: tl.constexpr):
+        """Every kernel's start: with programmatic dependent launch, wait for the kernel before
+        this one to finish (its writes visible), then let the next one launch."""
         if PDL:
             tl.extra.cuda.gdc_wait()
             tl.extra.cuda.gdc_launch_dependents()
@@ -159,10 +115,9 @@ if triton is not None:
     def _split_sum(acc, ws_ptr, lock_ptr, tile, pid_s, offs_m, offs_n, n_ok, M, N,
                    SPLIT: tl.constexpr):
         """Deterministic split-K: store this split's fp32 partial of the (M, N) product in
-        ws[pid_s] (columns offs_n where n_ok: a QKV tile wider than its head must not touch
-        the next head's); the split that arrives last at ``tile``'s counter gets the sum of all
-        partials in split order (others: zeros) and resets the counter for the next replay.
-        -> (sum, is_last)."""
+        ws[pid_s] (columns offs_n where n_ok); the split that arrives last at ``tile``'s counter
+        gets the sum of all partials in split order (others: zeros) and resets the counter for
+        the next replay. -> (sum, is_last)."""
         ok = (offs_m[:, None] < M) & n_ok[None, :]
         part = ws_ptr + offs_m[:, None] * N + offs_n[None, :]
         tl.store(part + pid_s * M * N, acc, mask=ok)
@@ -178,11 +133,10 @@ if triton is not None:
     @triton.jit
     def _ln_mod_kernel(x_ptr, stride_xm, mod_ptr, stride_modm, modp_ptr, lnw_ptr, lnb_ptr,
                        out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
-                       AFFINE: tl.constexpr, BK: tl.constexpr, pf_ptr, pf_bytes,
-                       PREFETCH: tl.constexpr, PDL: tl.constexpr):
+                       AFFINE: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr):
         """Row m: out = LayerNorm(x)[* w + b][* (1 + scale) + shift], in out's dtype; the adaLN
         shift / scale are the token's time modulation (M, 6, K) plus the layer's own (6, K)."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+        _enter(PDL)
         m = tl.program_id(0)
         k = tl.arange(0, BK)
         kk = k < K
@@ -217,80 +171,38 @@ if triton is not None:
         return acc
 
     @triton.jit
-    def _matmul_kernel(a_ptr, stride_am, w_ptr, b_ptr, out_ptr, stride_om, ws_ptr, lock_ptr, M,
-                       N, K, k_split, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, hlock_ptr,
-                       n_rows, Nq, Nk, heads, scale, GELU: tl.constexpr, SPLIT: tl.constexpr,
-                       BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr, pf_ptr, pf_bytes,
-                       PREFETCH: tl.constexpr, PDL: tl.constexpr, ATTN: tl.constexpr = False,
-                       KMASK: tl.constexpr = False, HPT: tl.constexpr = 1,
-                       TPH: tl.constexpr = 1, HD: tl.constexpr = 16, BQ: tl.constexpr = 16,
-                       BD: tl.constexpr = 16, BKV: tl.constexpr = 16):
-        """out (M, N) = [GELU](a @ W^T + b); split-K over axis 2 (deterministic sum). ATTN: out
-        is the cross-attention's q (N = heads * HD), and the last tile of each head runs that
-        head's attention over k / v into o (:func:`_attend_when_done`)."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
-        pid_n = tl.program_id(0)
-        pid_m = tl.program_id(1)
-        offs_n = pid_n * BN + tl.arange(0, BN)
-        offs_m = pid_m * BM + tl.arange(0, BM)
+    def _matmul_kernel(a_ptr, stride_am, w_ptr, b_ptr, out_ptr, stride_om, M, N, K,
+                       GELU: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
+                       BK: tl.constexpr, PDL: tl.constexpr):
+        """out (M, N) = [GELU](a @ W^T + b), W (N, K); program (n-tile, m-tile)."""
+        _enter(PDL)
+        offs_n = tl.program_id(0) * BN + tl.arange(0, BN)
+        offs_m = tl.program_id(1) * BM + tl.arange(0, BM)
         n_ok = offs_n < N
-        k_lo = tl.program_id(2) * k_split
-        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, k_lo,
-                        k_lo + k_split, BM, BN, BK)
-        last = True
-        if SPLIT > 1:
-            acc, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
-                                   tl.program_id(2), offs_m, offs_n, n_ok, M, N, SPLIT)
-        if last:
-            acc += tl.load(b_ptr + offs_n, mask=n_ok, other=0.0).to(tl.float32)[None, :]
-            if GELU:  # tanh approximation, written with exp (portable to the interpreter)
-                u = 0.7978845608028654 * (acc + 0.044715 * acc * acc * acc)
-                acc = 0.5 * acc * (2.0 - 2.0 / (tl.exp(2.0 * u) + 1.0))
-            tl.store(out_ptr + offs_m[:, None] * stride_om + offs_n[None, :],
-                     acc.to(out_ptr.dtype.element_ty),
-                     mask=(offs_m[:, None] < M) & n_ok[None, :])
-            if ATTN:  # HPT heads per tile (BN >= HD), or TPH tiles per head (BN < HD)
-                for j in tl.static_range(HPT):
-                    _attend_when_done(hlock_ptr, pid_n * BN // HD + j, TPH, out_ptr, k_ptr,
-                                      v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, n_rows, Nq, Nk,
-                                      0, heads, scale, False, KMASK, HD, BQ, BD, BKV)
+        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, 0, K, BM, BN, BK)
+        acc += tl.load(b_ptr + offs_n, mask=n_ok, other=0.0).to(tl.float32)[None, :]
+        if GELU:  # tanh approximation, written with exp (portable to the interpreter)
+            u = 0.7978845608028654 * (acc + 0.044715 * acc * acc * acc)
+            acc = 0.5 * acc * (2.0 - 2.0 / (tl.exp(2.0 * u) + 1.0))
+        tl.store(out_ptr + offs_m[:, None] * stride_om + offs_n[None, :],
+                 acc.to(out_ptr.dtype.element_ty), mask=(offs_m[:, None] < M) & n_ok[None, :])
 
     @triton.jit
     def _qkv_kernel(a_ptr, stride_am, w_ptr, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr,
-                    skb, skh, skn, v_ptr, svb, svh, svn, ws_ptr, lock_ptr, kv_at, M, K, k_split,
-                    Na, heads, qk_eps, o_ptr, hlock_ptr, scale, QK_NORM: tl.constexpr,
-                    HD: tl.constexpr, SPLIT: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
-                    BK: tl.constexpr, pf_ptr, pf_bytes, PREFETCH: tl.constexpr,
-                    PDL: tl.constexpr, ATTN: tl.constexpr = False, CAUSAL: tl.constexpr = False,
-                    BQ: tl.constexpr = 16, BKV: tl.constexpr = 16):
-        """QKV projection. Program (t, m-tile, split): head t % heads of q, k or v (t // heads),
-        with bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j]
-        for row m = b * Na + j. Split-K over axis 2 (deterministic sum). ATTN: the last of a
-        head's three tiles runs its self-attention over the cache into o (all M rows in one row
-        tile; k / v caches with equal strides)."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+                    skb, skh, skn, v_ptr, svb, svh, svn, kv_at, M, K, Na, heads, qk_eps,
+                    QK_NORM: tl.constexpr, HD: tl.constexpr, BM: tl.constexpr,
+                    BN: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr):
+        """QKV projection. Program (t, m-tile): head t % heads of q, k or v (t // heads), with
+        bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j] for
+        row m = b * Na + j."""
+        _enter(PDL)
         t = tl.program_id(0)
-        pid_m = tl.program_id(1)
-        offs_m = pid_m * BM + tl.arange(0, BM)
+        offs_m = tl.program_id(1) * BM + tl.arange(0, BM)
         d = tl.arange(0, BN)
         dd = d < HD
-        col = t * HD + d
-        k_lo = tl.program_id(2) * k_split
-        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, col, dd, M, K, k_lo, k_lo + k_split,
-                        BM, BN, BK)
-        last = True
-        if SPLIT > 1:
-            acc, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + t,
-                                   tl.program_id(2), offs_m, col, dd, M, 3 * heads * HD,
-                                   SPLIT)
-        if last:
-            _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn,
-                          v_ptr, svb, svh, svn, kv_at, M, Na, heads, qk_eps, t, offs_m, d,
-                          QK_NORM, HD)
-            if ATTN:
-                _attend_when_done(hlock_ptr, t % heads, 3, q_ptr, k_ptr, v_ptr, skb, skh, skn,
-                                  o_ptr, q_ptr, 0, M // Na, Na, kv_at + Na, kv_at, heads, scale,
-                                  CAUSAL, False, HD, BQ, BN, BKV)
+        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, t * HD + d, dd, M, K, 0, K, BM, BN, BK)
+        _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn, v_ptr,
+                      svb, svh, svn, kv_at, M, Na, heads, qk_eps, t, offs_m, d, QK_NORM, HD)
 
     @triton.jit
     def _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn,
@@ -350,11 +262,11 @@ if triton is not None:
                                 stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K, k_split,
                                 G: tl.constexpr, SPLIT: tl.constexpr, ATOMIC: tl.constexpr,
                                 BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
-                                pf_ptr, pf_bytes, PREFETCH: tl.constexpr, PDL: tl.constexpr):
+                                PDL: tl.constexpr):
         """x (M, N) fp32 += [gate *] (a @ W^T + b), a (M, K), W (N, K); split-K over axis 2.
         ATOMIC: each split adds its gated part into x with fp32 atomics (no partials, no
         reduction, but the order of the adds, so the last bits, vary from run to run)."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+        _enter(PDL)
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         pid_s = tl.program_id(2)
@@ -386,8 +298,7 @@ if triton is not None:
         """Head hh of batch row b: softmax(q k^T * scale) v over the row's Nk keys. q and out are
         (B * Nq, heads * HD) row-major; k / v (B, heads, Nk, HD) with strides skb, skh, skn.
         Keys < n_free are always readable; with CAUSAL, key n_free + i is read by queries >= i;
-        with KMASK, key i only where km[b, i] != 0. Loads bypass L1 (``.cg``): q and the new
-        keys may have been written by other programs of the same kernel."""
+        with KMASK, key i only where km[b, i] != 0."""
         A = heads * HD
         offs_q = tl.arange(0, BQ)
         d = tl.arange(0, BD)
@@ -425,28 +336,12 @@ if triton is not None:
                  out.to(o_ptr.dtype.element_ty), mask=qk)
 
     @triton.jit
-    def _attend_when_done(hlock_ptr, hh, tiles, q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr,
-                          km_ptr, skm, n_rows, Nq, Nk, n_free, heads, scale,
-                          CAUSAL: tl.constexpr, KMASK: tl.constexpr, HD: tl.constexpr,
-                          BQ: tl.constexpr, BD: tl.constexpr, BKV: tl.constexpr):
-        """A GEMM tile of head hh has stored its part of the head's q (and k, v); the last of
-        the head's ``tiles`` tiles to get here runs the head's attention for all n_rows batch
-        rows (every row of the GEMM is in one row tile) and resets the head's counter."""
-        tl.debug_barrier()  # this tile's stores are done before the release below
-        if tl.atomic_add(hlock_ptr + hh, 1, sem="acq_rel") == tiles - 1:
-            for b in range(0, n_rows):
-                _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, b, hh, Nq, Nk,
-                        n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
-            tl.atomic_xchg(hlock_ptr + hh, 0)
-
-    @triton.jit
     def _attention_kernel(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, Nq, Nk,
                           n_free, heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr,
                           HD: tl.constexpr, BQ: tl.constexpr, BD: tl.constexpr,
-                          BKV: tl.constexpr, pf_ptr, pf_bytes, PREFETCH: tl.constexpr,
-                          PDL: tl.constexpr):
+                          BKV: tl.constexpr, PDL: tl.constexpr):
         """Program (b * heads + head): :func:`_attend` of that batch row and head."""
-        _enter(pf_ptr, pf_bytes, PREFETCH, PDL)
+        _enter(PDL)
         pid = tl.program_id(0)
         _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, pid // heads,
                 pid % heads, Nq, Nk, n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
@@ -466,7 +361,6 @@ class _Workspace:
         self.f = torch.empty(M, m.action_ffn, dtype=dtype, device=dev)
         self.ws = torch.empty(M * ws_floats, dtype=torch.float32, device=dev)
         self.locks = torch.zeros(tiles, dtype=torch.int32, device=dev)  # kernels re-zero
-        self.head_locks = torch.zeros(m.heads, dtype=torch.int32, device=dev)  # fused attention
 
 
 @dataclass(frozen=True)
@@ -479,24 +373,6 @@ class _Launch:
     split: int
     k_split: int
     cols: int
-
-
-class _Prefetches:
-    """The step's GEMM weights in launch order: each kernel prefetches the next GEMM's."""
-
-    def __init__(self, weights: list, on: int):
-        self.weights, self.on, self.i = weights, on, 0
-
-    def args(self, gemm: bool) -> dict:
-        """Kernel arguments; ``gemm``: this kernel runs the current GEMM (then the next is
-        the one after it)."""
-        self.i += int(gemm)
-        w = self.weights[self.i] if self.on and self.i < len(self.weights) else None
-        if w is None:
-            return {"pf_ptr": self.weights[0], "pf_bytes": 0, "PREFETCH": 0}
-        # cp.async.bulk sizes are multiples of 16 bytes
-        return {"pf_ptr": w, "pf_bytes": w.numel() * w.element_size() // 16 * 16,
-                "PREFETCH": self.on}
 
 
 class FusedActionStep:
@@ -518,14 +394,6 @@ class FusedActionStep:
                              f"not contiguous: {bad[:4]}")
         self.model = model
         self.blocks = blocks or Blocks()
-        dev = next(model.parameters()).device
-        if self.blocks.prefetch and (dev.type != "cuda" or os.environ.get("TRITON_INTERPRET")
-                                     == "1"):
-            raise ValueError(f"Blocks.prefetch={self.blocks.prefetch} runs inline PTX: it needs "
-                             f"a CUDA GPU, not {dev} or Triton's interpreter; use prefetch=0")
-        if self.blocks.prefetch == 2 and torch.cuda.get_device_capability(dev)[0] < 9:
-            raise ValueError("Blocks.prefetch=2 (cp.async.bulk) needs compute capability >= 9.0;"
-                             " use prefetch=1")
         self.m = model.cfg.model
         self.pdl = bool(pdl)
         # programmatic dependent launch (sm90+): each kernel launches while the one before drains
@@ -562,35 +430,31 @@ class FusedActionStep:
     def _bm(self, M: int) -> int:
         return min(self.blocks.bm, _pow2(M))
 
-    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool, rounded: bool,
-               cols: int | None = None) -> _Launch:
-        """Tiles of (M, N) and K splits: split until tiles x splits reaches about
-        ``target_ctas`` (residual GEMMs: at most that many, ``rounded``: the nearest). ``cols``:
-        the output's width where the tiles span more (QKV: N rounds each head up to a power
-        of two)."""
+    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool) -> _Launch:
+        """Tiles of (M, N) of ``bn`` columns; ``split_k``: and K splits until tiles x splits
+        reaches at most ``target_ctas``."""
         bl = self.blocks
         tiles = triton.cdiv(N, bn) * triton.cdiv(M, self._bm(M))
-        want = round(bl.target_ctas / tiles) if rounded else bl.target_ctas // tiles
-        split = max(1, min(want, triton.cdiv(K, bl.bk))) if split_k else 1
+        split = max(1, min(bl.target_ctas // tiles, triton.cdiv(K, bl.bk))) if split_k else 1
         k_split = triton.cdiv(triton.cdiv(K, split), bl.bk) * bl.bk
         return _Launch(triton.cdiv(N, bn), triton.cdiv(M, self._bm(M)),
-                       triton.cdiv(K, k_split), k_split, N if cols is None else cols)
+                       triton.cdiv(K, k_split), k_split, N)
 
     def _plan(self, M: int) -> dict[str, _Launch]:
-        """Launch shape of each GEMM of a layer at M token rows."""
+        """Launch shape of each GEMM of a layer at M token rows: the three whose epilogue adds
+        into the residual stream split K (their 1,024 outputs alone give too few tiles)."""
         if M not in self._plans:
             m, bl = self.m, self.blocks
             A, D, F = m.heads * m.head_dim, m.action_dim, m.action_ffn
-            up = bool(bl.split_all)
             self._plans[M] = {
                 # one program per head of q, k and v: tiles of pow2(head_dim) columns each
-                "qkv": self._shape(M, 3 * m.heads * _pow2(m.head_dim), D, _pow2(m.head_dim), up,
-                                   True, cols=3 * A),
-                "cq": self._shape(M, A, D, bl.bn, up, True),
-                "up": self._shape(M, F, D, bl.bn, up, True),
-                "o": self._shape(M, D, A, bl.bn, True, False),
-                "co": self._shape(M, D, A, bl.bn, True, False),
-                "down": self._shape(M, D, F, bl.bn, True, False),
+                "qkv": self._shape(M, 3 * m.heads * _pow2(m.head_dim), D, _pow2(m.head_dim),
+                                   False),
+                "cq": self._shape(M, A, D, bl.bn, False),
+                "up": self._shape(M, F, D, bl.bn, False),
+                "o": self._shape(M, D, A, bl.bn, True),
+                "co": self._shape(M, D, A, bl.bn, True),
+                "down": self._shape(M, D, F, bl.bn, True),
             }
         return self._plans[M]
 
@@ -604,14 +468,14 @@ class FusedActionStep:
         return self._ws[key]
 
     # --- kernels ------------------------------------------------------------------------------
-    def _ln(self, x, mod, modp, ln, out, sh, sc, pf):
+    def _ln(self, x, mod, modp, ln, out, sh, sc):
         """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]."""
         M, K = x.shape
         w = getattr(ln, "weight", None)
         _ln_mod_kernel[(M,)](
             x, x.stride(0), mod, mod.stride(0), modp, x if w is None else w,
             x if w is None else ln.bias, out, out.stride(0), K, ln.eps, SH=sh, SC=sc,
-            AFFINE=w is not None, BK=_pow2(K), num_warps=4, **pf.args(False), **self._launch)
+            AFFINE=w is not None, BK=_pow2(K), num_warps=4, **self._launch)
 
     def _attn_args(self, k, v, km, Nq: int, Nk: int) -> dict:
         """The attention arguments a kernel takes (k / v: (B, heads, Nk, hd) with equal
@@ -626,31 +490,16 @@ class FusedActionStep:
                 "KMASK": km is not None, "HD": self.m.head_dim, "BQ": _pow2(Nq),
                 "BD": _pow2(self.m.head_dim), "BKV": min(self.blocks.bkv, _pow2(Nk))}
 
-    def _fusable(self, M: int, bn: int | None = None) -> bool:
-        """Attention can run in a GEMM's tail: one row tile, and column tiles of ``bn`` that
-        hold whole heads or split them evenly (None: one head per tile, as in the QKV GEMM)."""
-        hd = self.m.head_dim
-        return (bool(self.blocks.fuse_attn) and M <= self._bm(M)
-                and (bn is None or bn % hd == 0 or hd % bn == 0))
-
-    def _matmul(self, a, lin, out, gelu, ws, shape: _Launch, pf, attn: dict | None = None):
-        """out = [GELU](lin(a)); ``attn``: out is the cross-attention's q, whose attention
-        (:meth:`_attn_args` + n_rows) the GEMM's tail runs into ``ws.o``."""
+    def _matmul(self, a, lin, out, gelu, shape: _Launch):
+        """out = [GELU](lin(a))."""
         M, K = a.shape
-        N = lin.weight.shape[0]
-        bl, s, hd = self.blocks, shape, self.m.head_dim
-        if attn is None:  # unused pointers and sizes
-            attn = {"k_ptr": a, "v_ptr": a, "skb": 0, "skh": 0, "skn": 0, "km_ptr": a,
-                    "skm": 0, "n_rows": 0, "Nq": 0, "Nk": 0, "heads": 0, "scale": 0.0}
-        else:
-            attn = {**attn, "ATTN": True, "HPT": max(1, bl.bn // hd), "TPH": max(1, hd // bl.bn)}
-        _matmul_kernel[(s.n_tiles, s.m_tiles, s.split)](
-            a, a.stride(0), lin.weight, lin.bias, out, out.stride(0), ws.ws, ws.locks, M, N, K,
-            s.k_split, o_ptr=ws.o, hlock_ptr=ws.head_locks, GELU=gelu, SPLIT=s.split,
-            BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **attn, **pf.args(True), **self._launch)
+        bl = self.blocks
+        _matmul_kernel[(shape.n_tiles, shape.m_tiles)](
+            a, a.stride(0), lin.weight, lin.bias, out, out.stride(0), M, lin.weight.shape[0], K,
+            GELU=gelu, BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
+            num_stages=bl.num_stages, **self._launch)
 
-    def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch, pf):
+    def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch):
         """x += [gate column ``gate`` of mod + modp] * lin(a); ``gate`` -1: no gate."""
         M, K = a.shape
         N = lin.weight.shape[0]
@@ -659,30 +508,26 @@ class FusedActionStep:
             a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), mod, mod.stride(0), modp,
             ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bool(bl.atomic),
             BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **pf.args(True), **self._launch)
+            num_stages=bl.num_stages, **self._launch)
 
-    def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch, pf, attn: dict, fuse: bool):
-        """q -> ws.q, k / v -> the cache's action slots; ``fuse``: and the self-attention
-        (``attn``, :meth:`_attn_args` of kc / vc) -> ws.o in the GEMM's tail."""
-        m, bl, s = self.m, self.blocks, shape
+    def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch):
+        """q -> ws.q, k / v -> the cache's action slots."""
+        m, bl = self.m, self.blocks
         M, K = a.shape
         qn = ex.q_norm.weight if m.qk_norm else a  # unused without qk_norm
         kn = ex.k_norm.weight if m.qk_norm else a
-        _qkv_kernel[(s.n_tiles, s.m_tiles, s.split)](
+        _qkv_kernel[(shape.n_tiles, shape.m_tiles)](
             a, a.stride(0), ex.qkv.weight, ex.qkv.bias, qn, kn, ws.q, ws.q.stride(0), kc,
             kc.stride(0), kc.stride(1), kc.stride(2), vc, vc.stride(0), vc.stride(1),
-            vc.stride(2), ws.ws, ws.locks, n_ctx, M, K, s.k_split, Na, m.heads,
-            ex.q_norm.eps if m.qk_norm else 0.0, ws.o, ws.head_locks, attn["scale"],
-            QK_NORM=m.qk_norm, HD=m.head_dim, SPLIT=s.split, BM=self._bm(M),
-            BN=_pow2(m.head_dim), BK=bl.bk, ATTN=fuse, CAUSAL=m.causal_actions, BQ=attn["BQ"],
-            BKV=attn["BKV"], num_warps=bl.num_warps, num_stages=bl.num_stages,
-            **pf.args(True), **self._launch)
+            vc.stride(2), n_ctx, M, K, Na, m.heads, ex.q_norm.eps if m.qk_norm else 0.0,
+            QK_NORM=m.qk_norm, HD=m.head_dim, BM=self._bm(M), BN=_pow2(m.head_dim), BK=bl.bk,
+            num_warps=bl.num_warps, num_stages=bl.num_stages, **self._launch)
 
-    def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool, pf):
+    def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool):
         """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`)."""
         _attention_kernel[(B * self.m.heads,)](
             q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal, num_warps=self.blocks.num_warps,
-            num_stages=2, **attn, **pf.args(False), **self._launch)
+            num_stages=2, **attn, **self._launch)
 
     # --- the step ------------------------------------------------------------------------------
     @torch.no_grad()
@@ -710,38 +555,25 @@ class FusedActionStep:
         if any(t.stride(-1) != 1 for t in caches):  # the kernels step the head dim by 1
             raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
         ws = self._workspace(M, emb_a.dtype, x.device)
-        plan, bl = self._plan(M), self.blocks
-        pf = _Prefetches([lin.weight for layer in model.layers for lin in _gemms(layer.action)],
-                         self.blocks.prefetch)
-        fuse_self, fuse_cross = self._fusable(M), self._fusable(M, bl.bn)
+        plan = self._plan(M)
         for i, layer in enumerate(model.layers):
             if wait_layer is not None and i:
                 wait_layer(i)
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
-            own = self._attn_args(kc, vc, None, Na, n_ctx + Na)
-            self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, pf)
-            self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"], pf, own, fuse_self)
-            if not fuse_self:
-                self._attention(ws.q, ws.o, B, own, n_ctx, self.m.causal_actions, pf)
-            self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"], pf)
+            self._ln(x, mod, p, ex.norm1, ws.h, 0, 1)
+            self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"])
+            self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
+                            self.m.causal_actions)
+            self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"])
             if ex.cross:
-                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, pf)
+                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1)
                 ck, cv = cache.ck[i], cache.cv[i]
-                cross = self._attn_args(ck, cv, kmask, Na, ck.shape[2])
-                if fuse_cross:
-                    self._matmul(ws.h, ex.cq, ws.q, False, ws, plan["cq"], pf,
-                                 {**cross, "n_rows": B})
-                else:
-                    self._matmul(ws.h, ex.cq, ws.q, False, ws, plan["cq"], pf)
-                    self._attention(ws.q, ws.o, B, cross, 0, False, pf)
-                self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"], pf)
-            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, pf)
-            self._matmul(ws.h, ex.ffn[0], ws.f, True, ws, plan["up"], pf)
-            self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"], pf)
+                self._matmul(ws.h, ex.cq, ws.q, False, plan["cq"])
+                self._attention(ws.q, ws.o, B, self._attn_args(ck, cv, kmask, Na, ck.shape[2]),
+                                0, False)
+                self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"])
+            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4)
+            self._matmul(ws.h, ex.ffn[0], ws.f, True, plan["up"])
+            self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"])
         return self._outputs(x, emb_a, counts)
-
-
-def _gemms(ex) -> list:
-    """An action expert's linear layers in the order the fused step runs them."""
-    return [ex.qkv, ex.o, *((ex.cq, ex.co) if ex.cross else ()), ex.ffn[0], ex.ffn[2]]

@@ -34,6 +34,12 @@ beside the video expert (:mod:`.prefill`), a parallel branch of the captured gra
 an H100 (2026-12-22, ``benchmarks/results/fused_H100.json``): the paper preset's prefill from
 9.26 to 8.18 ms, its whole ``fused+cudagraph[bn=64,atomic=1]`` call from 27.71 to 26.74 ms.
 
+``overlap_first_step`` (default on in ``fused+cudagraph`` with the two-stream prefill): the first
+Euler step runs on a third stream beside the prefill, each of its layers waiting only for that
+layer's K/V. Measured on an H200 (2026-12-22, ``benchmarks/results/fused_overlap_2026-12-22.json``):
+the paper call from 24.36 to 23.60 ms; on an H100 from 27.12 to 26.49 ms. In the compiled
+static-KV modes the Euler update is compiled too (one kernel a step; 0.1 ms a call on an H200).
+
 Static KV (``static_kv=True``, implied by the last five modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
 slots in place, instead of concatenating context and action keys anew in every layer and step.
@@ -217,7 +223,7 @@ class ActionSampler:
             s = torch.tensor(self.sigmas, dtype=torch.float32)
             sigma = s[:-1, None, None].expand(self.steps, B, Hz).clone()
             sigma[:, :, :P] = 0.0
-            dt = torch.tensor([b - a for a, b in zip(self.sigmas, self.sigmas[1:])],
+            dt = torch.tensor([b - a for a, b in zip(self.sigmas[:-1], self.sigmas[1:], strict=True)],
                               dtype=torch.float32)  # rounded once, as a Python float would be
             self._tables[key] = (sigma.to(dev), dt.to(dev))
         return self._tables[key]

@@ -19,7 +19,8 @@ phase's elementwise work, but no longer across layer boundaries as the whole-gra
 
 Measured on an H100 (2026-12-22, ``benchmarks/results/fused_H100.json``): the paper preset's
 prefill 8.18 against 9.26 ms for the whole-graph one; ``ActionSampler`` uses it by default in the
-CUDA-graph static-KV modes on a GPU.
+CUDA-graph static-KV modes on a GPU. Its ``after_layer`` hook is what lets the sampler start the
+first Euler step layer by layer on a third stream before the prefill has finished.
 """
 
 from __future__ import annotations

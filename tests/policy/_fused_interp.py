@@ -156,12 +156,6 @@ def check_errors() -> None:
         assert "bk" in str(e) and "48" in str(e), e
     else:
         raise AssertionError("Blocks(bk=48) was accepted")
-    try:
-        FusedActionStep(m, Blocks(prefetch=1))
-    except ValueError as e:
-        assert "prefetch" in str(e) and "interpreter" in str(e), e
-    else:
-        raise AssertionError("an L2 prefetch (inline PTX) was accepted on the interpreter")
 
 
 CASES = {
@@ -170,20 +164,13 @@ CASES = {
     # 24 token rows in two 16-row tiles, key blocks of 16: partial tiles everywhere
     "row_tiles": lambda: check_step(None, Blocks(bm=16, bn=16, bk=32, bkv=16)),
     "atomic": lambda: check_step(None, Blocks(atomic=1), repeatable=False),
-    # every GEMM split-K (QKV, cross-q and FFN-up too), small K pieces: several splits each
-    "split_all": lambda: check_step(None, Blocks(split_all=1, bk=16, bn=16)),
+    # small K pieces: every residual GEMM in several atomic splits
+    "atomic_splits": lambda: check_step(None, Blocks(atomic=1, bk=16, bn=16), repeatable=False),
     # a head dim that is no power of two (as the small preset's 48): QKV tiles wider than a
-    # head (self-attention fused), cross-q tiles that do not nest with heads (cross not fused)
+    # head, cross-q tiles that do not nest with heads
     "hd24": lambda: check_step({"head_dim": 24}, None),
-    "hd24_split_fuse": lambda: check_step({"head_dim": 24},
-                                          Blocks(split_all=1, fuse_attn=1, bk=16, bn=16)),
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
-    # attention in the GEMM tails: one tile a head, two tiles a head with split-K everywhere,
-    # two heads a tile
-    "fuse_attn": lambda: check_step(None, Blocks(fuse_attn=1), packed=True),
-    "fuse_attn_tiles": lambda: check_step(None, Blocks(fuse_attn=1, split_all=1, bn=16, bk=16)),
-    "fuse_attn_wide": lambda: check_step(None, Blocks(fuse_attn=1, bn=64)),
     "wait_layer": check_wait_layer,
     "euler": check_euler,
     "errors": check_errors,

@@ -27,14 +27,12 @@ def _run(*cases: str) -> subprocess.CompletedProcess:
 
 def test_fused_step_matches_the_model():
     """Default tiles (split-K with its deterministic reduction), a single split, token rows in
-    several tiles, fp32-atomic split-K, split-K in every GEMM, a head dim that is no power of
-    two (QKV tiles wider than a head, as in the small preset), a layer without cross-attention /
-    causal mask / qk-norm, attention run in the GEMM tails (a head per tile, over two tiles, two
-    heads per tile), a step that may read layer i's cache only after its ``wait_layer(i)``
-    hook, a 3-step Euler loop with a committed prefix, and the errors for what the
-    kernels do not support."""
-    cases = ("default", "one_split", "row_tiles", "atomic", "split_all", "hd24",
-             "hd24_split_fuse", "plain", "fuse_attn", "fuse_attn_tiles", "fuse_attn_wide",
+    several tiles (and several deterministic splits), fp32-atomic split-K with few and many
+    splits, a head dim that is no power of two (QKV tiles wider than a head, as in the small
+    preset), a layer without cross-attention / causal mask / qk-norm, a step that may read
+    layer i's cache only after its ``wait_layer(i)`` hook, a 3-step Euler loop with a committed
+    prefix, and the errors for what the kernels do not support."""
+    cases = ("default", "one_split", "row_tiles", "atomic", "atomic_splits", "hd24", "plain",
              "wait_layer", "euler", "errors")
     r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -76,8 +74,6 @@ def test_tile_specs():
             Blocks.from_spec(bad)
     with pytest.raises(ValueError, match=r"Blocks.atomic must be one of \(0, 1\), got 2"):
         Blocks.from_spec("atomic=2")
-    with pytest.raises(ValueError, match=r"Blocks.prefetch must be one of \(0, 1, 2\), got 3"):
-        Blocks(prefetch=3)
 
 
 def test_refuses_weights_the_kernels_would_misread():
