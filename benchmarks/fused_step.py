@@ -75,14 +75,10 @@ def main(argv=None) -> int:
            "horizon": H, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "what": "one action step (all action layers), CUDA-graph replay, median ms",
            "fused": []}
-    path = a.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
-                                 "fused_step_" + "".join(c if c.isalnum() else "_" for c in name)
-                                 + ".json")
+    path = bench.card_path(a.out, "fused_step", name)
 
     def dump():
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        with open(path, "w") as f:
-            json.dump(out, f, indent=1)
+        bench.write_json(path, out)
 
     def timed(step):
         with torch.no_grad():

@@ -156,6 +156,23 @@ def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
             "prefill_plus_steps_ms": pre + smp.steps * step}
 
 
+def card_path(out: str | None, prefix: str, device_name: str) -> str:
+    """``out``, or benchmarks/results/<prefix>_<device name, non-alphanumerics as _>.json."""
+    return out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                               prefix + "_" + "".join(c if c.isalnum() else "_"
+                                                      for c in device_name) + ".json")
+
+
+def write_json(path: str, obj) -> None:
+    """Write ``obj`` to ``path`` atomically (a temporary file renamed over it), so a run killed
+    mid-write leaves the previous results whole."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)
+
+
 def split_list(text: str) -> list[str]:
     """Split a --modes / --presets list on commas outside [...]: the commas of a fused mode's
     tile spec, "fused+cudagraph[bn=64,atomic=1]", stay with it."""

@@ -18,7 +18,6 @@ reported time is the replay's median divided by the calls. GPU only, bf16.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -148,14 +147,10 @@ def main(argv=None) -> int:
            "reps": a.reps, "pdl": pdl, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "what": "median us per GEMM call (out = a @ W^T + b, bf16), weights cycled past L2",
            "shapes": {}}
-    path = a.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
-                                 "prefill_gemm_" + "".join(c if c.isalnum() else "_" for c in name)
-                                 + ".json")
+    path = bench.card_path(a.out, "prefill_gemm", name)
 
     def dump():
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        with open(path, "w") as f:
-            json.dump(res, f, indent=1)
+        bench.write_json(path, res)
 
     g = torch.Generator(device=dev).manual_seed(0)
     for shape in a.shapes.split(","):

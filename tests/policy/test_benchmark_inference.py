@@ -28,6 +28,29 @@ def test_bad_inductor_entries_name_the_problem(bench, item, msg):
         bench.set_inductor_config([item])
 
 
+def test_results_go_to_a_card_named_file_written_whole(bench, tmp_path, monkeypatch):
+    import json
+    import os
+
+    path = bench.card_path(None, "fused_step", "NVIDIA H100 80GB HBM3")
+    assert path.endswith(os.path.join("benchmarks", "results",
+                                      "fused_step_NVIDIA_H100_80GB_HBM3.json"))
+    assert bench.card_path("x/y.json", "fused_step", "any") == "x/y.json"
+    out = tmp_path / "r" / "res.json"
+    bench.write_json(str(out), {"a": 1})
+    bench.write_json(str(out), {"a": 2})
+    assert json.loads(out.read_text()) == {"a": 2} and os.listdir(out.parent) == ["res.json"]
+
+    def broken(obj, f, **kw):  # a run killed mid-write
+        f.write("{")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bench.json, "dump", broken)
+    with pytest.raises(KeyboardInterrupt):
+        bench.write_json(str(out), {"a": 3})
+    assert json.loads(out.read_text()) == {"a": 2}  # the previous results stay whole
+
+
 def test_lists_keep_a_tile_spec_whole(bench):
     assert bench.split_list("fused+cudagraph[bn=64,atomic=1],compilefull+cudagraph") == [
         "fused+cudagraph[bn=64,atomic=1]", "compilefull+cudagraph"]
