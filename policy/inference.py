@@ -246,8 +246,10 @@ class ActionSampler:
         with torch.cuda.stream(first):
             v = self._step(cache, x, a_sig, wait_layer=lambda i: first.wait_event(done[i]))
         main.wait_stream(first)
-        # x and a_sig (made on this stream) stay referenced by the caller until after the
-        # join; the step's outputs were made on ``first`` and are read here only after it
+        # Allocator safety without record_stream: x and a_sig (made on this stream) stay
+        # referenced until after the join; the step's outputs, made on ``first``, are read here
+        # after the join, and ``first`` allocates again only in the next call, after its
+        # wait_stream(main) above has ordered it behind every such read.
         return cache, v
 
     def kv_reserve(self, H: int) -> int:
