@@ -44,9 +44,7 @@ Tests run these kernels on CPU through Triton's interpreter (``TRITON_INTERPRET=
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass, fields
-from types import SimpleNamespace
 
 import torch
 
@@ -74,9 +72,6 @@ class Blocks:
     num_warps: int = 4
     num_stages: int = 4
     atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
-    # 1: the cross-attention's q / output projections folded into the call's context keys /
-    # values (two kernels for the sublayer instead of three; see FusedActionStep.fold_cross)
-    fold_cross: int = 0
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -96,10 +91,8 @@ class Blocks:
             v = getattr(self, name)
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name in ("atomic", "fold_cross"):
-            if getattr(self, name) not in (0, 1):
-                raise ValueError(f"Blocks.{name} must be one of (0, 1), got "
-                                 f"{getattr(self, name)}")
+        if self.atomic not in (0, 1):
+            raise ValueError(f"Blocks.atomic must be one of (0, 1), got {self.atomic}")
         if self.target_ctas < 1 or self.num_warps < 1 or self.num_stages < 1:
             raise ValueError(f"Blocks counts must be >= 1, got {self}")
 
@@ -354,47 +347,6 @@ if triton is not None:
                 pid % heads, Nq, Nk, n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
 
 
-    @triton.jit
-    def _cross_scores_kernel(h_ptr, stride_hm, z_ptr, z0_ptr, km_ptr, skm, p_ptr, stride_pm,
-                             Na, Lc, D, heads, scale, KMASK: tl.constexpr, BQ: tl.constexpr,
-                             BL: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr):
-        """The folded cross-attention's probabilities, program b * heads + hh: for the Na
-        tokens of batch row b, softmax((h Z + z0) * scale) over the Lc context tokens, with h
-        (M, D) the affine LayerNorm of x, Z (B, heads, D, Lc) and z0 (B, heads, Lc) the keys
-        pulled back through the head's q projection (:meth:`FusedActionStep.fold_cross`). It
-        writes P[b * Na + t, (b * heads + hh) * Lc + j]: row b's block of the block-diagonal P
-        that the output GEMM multiplies by the values pushed through W_co."""
-        _enter(PDL)
-        pid = tl.program_id(0)
-        b = pid // heads
-        offs_q = tl.arange(0, BQ)
-        q_ok = offs_q < Na
-        rows = b * Na + offs_q
-        j = tl.arange(0, BL)
-        j_ok = j < Lc
-        zh = z_ptr + pid * D * Lc
-        s = tl.zeros([BQ, BL], dtype=tl.float32)
-        for k0 in range(0, D, BK):
-            kk = k0 + tl.arange(0, BK)
-            a = tl.load(h_ptr + rows[:, None] * stride_hm + kk[None, :],
-                        mask=q_ok[:, None] & (kk[None, :] < D), other=0.0)
-            z = tl.load(zh + kk[:, None] * Lc + j[None, :],
-                        mask=(kk[:, None] < D) & j_ok[None, :], other=0.0)  # (BK, BL)
-            s = tl.dot(a.to(z.dtype), z, s)
-        s = (s + tl.load(z0_ptr + pid * Lc + j, mask=j_ok, other=0.0)[None, :]) * scale
-        ok = j_ok[None, :]
-        if KMASK:
-            ok = ok & (tl.load(km_ptr + b * skm + j, mask=j_ok, other=0) != 0)[None, :]
-        s = tl.where(ok, s, float("-inf"))
-        mx = tl.max(s, 1)
-        mx = tl.where(mx == float("-inf"), 0.0, mx)  # a row with no readable key: zeros
-        pr = tl.exp(s - mx[:, None])
-        tot = tl.sum(pr, 1)
-        pr = pr / tl.where(tot > 0, tot, 1.0)[:, None]
-        tl.store(p_ptr + rows[:, None] * stride_pm + pid * Lc + j[None, :],
-                 pr.to(p_ptr.dtype.element_ty), mask=q_ok[:, None] & j_ok[None, :])
-
-
 class _Workspace:
     """Buffers of one (rows M, device) shape, kept across calls (fixed addresses for graphs).
     ``ws_floats``: fp32 split-K partials per row (the largest splits x N of the step's GEMMs);
@@ -448,17 +400,13 @@ class FusedActionStep:
         self._launch = {"PDL": self.pdl, **({"launch_pdl": True} if self.pdl else {})}
         self._ws: dict = {}
         self._plans: dict = {}
-        self._probs: dict = {}  # fold_cross: the block-diagonal P buffers, zero off the blocks
-        self._folded = (None, None)  # (weak reference to the cache, its fold_cross)
         # the step's input (action encoders, time MLP and modulation) and output (norm, heads)
         # work is some 40 small eager kernels; compiled, inductor fuses them into a few
         self._inputs, self._outputs = self._step_inputs, self._step_outputs
-        self._fold = self._fold_layers
         if compile_io:
             opts = {"triton.enable_pdl": True} if self.pdl else None
             self._inputs = torch.compile(self._step_inputs, dynamic=False, options=opts)
             self._outputs = torch.compile(self._step_outputs, dynamic=False, options=opts)
-            self._fold = torch.compile(self._fold_layers, dynamic=False, options=opts)
 
     def _step_inputs(self, actions, act_sigma, counts, ctx_mask, cross: bool):
         """-> x (M, D) fp32 residual stream, mod (M, 6 D) adaLN bases (columns c * D +
@@ -472,42 +420,6 @@ class FusedActionStep:
         x = xa.reshape(B * Na, D).to(torch.float32, copy=True)
         kmask = ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
         return x, mod, emb_a, kmask
-
-    def fold_cross(self, cache) -> list:
-        """The action cross-attention's projections folded into this call's context keys and
-        values, per layer (None without cross-attention): (Z (B, heads, D, Lc), z0 (B, heads,
-        Lc) fp32, U (D, B * heads * Lc)) with, for batch row b, head h, context token j,
-
-            Z[b, h, :, j] = W_cq,h^T k[b, h, j],   z0[b, h, j] = b_cq,h . k[b, h, j],
-            U[:, (b * heads + h) * Lc + j] = W_co,h v[b, h, j].
-
-        Head h's scores are then (norm_x(x) Z + z0) / sqrt(hd) (exact: the cross-attention
-        has no q norm), and the sublayer's output P U^T + b_co with P the probabilities laid
-        out block-diagonally by batch row: two kernels (``Blocks(fold_cross=1)``) instead of
-        the q GEMM, the attention and the output GEMM, reading B x Lc / hd of their weight
-        bytes (0.52 for the paper preset's two rows). Computed once a call; the step caches it
-        for the cache object it was given."""
-        held, folded = self._folded
-        if held is not None and held() is cache:
-            return folded
-        folded = self._fold(cache.ck, cache.cv)
-        self._folded = (weakref.ref(cache), folded)
-        return folded
-
-    def _fold_layers(self, cks, cvs) -> list:
-        m = self.m
-        H, hd, D = m.heads, m.head_dim, m.action_dim
-        out = []
-        for layer, k, v in zip(self.model.layers, cks, cvs, strict=True):
-            ex = layer.action
-            if not ex.cross:
-                out.append(None)
-                continue
-            z = torch.einsum("hdc,bhjd->bhcj", ex.cq.weight.view(H, hd, D), k)
-            z0 = torch.einsum("hd,bhjd->bhj", ex.cq.bias.view(H, hd).float(), k.float())
-            u = torch.einsum("bhjd,chd->cbhj", v, ex.co.weight.view(D, H, hd))
-            out.append((z.contiguous(), z0.contiguous(), u.reshape(D, -1).contiguous()))
-        return out
 
     def _step_outputs(self, x, emb_a, counts):
         """x (M, D) fp32 after the last layer -> {stream: velocity (B_s, H, dim_s)}."""
@@ -546,19 +458,10 @@ class FusedActionStep:
             }
         return self._plans[M]
 
-    def _fold_plan(self, M: int, K: int) -> _Launch:
-        """Launch shape of the folded cross-attention's output GEMM (K = B x heads x Lc)."""
-        key = (M, "fold", K)
-        if key not in self._plans:
-            self._plans[key] = self._shape(M, self.m.action_dim, K, self.blocks.bn, True)
-        return self._plans[key]
-
-    def _workspace(self, M: int, dtype: torch.dtype, dev: torch.device,
-                   extra: _Launch | None = None) -> _Workspace:
-        key = (M, dtype, str(dev), extra)
+    def _workspace(self, M: int, dtype: torch.dtype, dev: torch.device) -> _Workspace:
+        key = (M, dtype, str(dev))
         if key not in self._ws:
-            split = [s for s in [*self._plan(M).values(), *([extra] if extra else [])]
-                     if s.split > 1]
+            split = [s for s in self._plan(M).values() if s.split > 1]
             floats = max([s.split * s.cols for s in split], default=1)
             tiles = max([s.n_tiles * s.m_tiles for s in split], default=1)
             self._ws[key] = _Workspace(M, self.m, dtype, dev, floats, tiles)
@@ -620,28 +523,6 @@ class FusedActionStep:
             QK_NORM=m.qk_norm, HD=m.head_dim, BM=self._bm(M), BN=_pow2(m.head_dim), BK=bl.bk,
             num_warps=bl.num_warps, num_stages=bl.num_stages, **self._launch)
 
-    def _cross_folded(self, h, fold, bias, x, mod, modp, ws, kmask, B: int, Na: int,
-                      shape: _Launch):
-        """x += the cross-attention sublayer of h = norm_x(x), from :meth:`fold_cross`: the
-        probabilities into the block-diagonal P, then P U^T + b_co into the residual."""
-        z, z0, u = fold
-        _, heads, D, Lc = z.shape
-        probs = self._probs_buffer(h.shape[0], u.shape[1], u.dtype, h.device)
-        _cross_scores_kernel[(B * heads,)](
-            h, h.stride(0), z, z0, x if kmask is None else kmask,
-            0 if kmask is None else kmask.stride(0), probs, probs.stride(0), Na, Lc, D, heads,
-            1.0 / math.sqrt(self.m.head_dim), KMASK=kmask is not None, BQ=_pow2(Na),
-            BL=_pow2(Lc), BK=min(self.blocks.bk, _pow2(D)), num_warps=self.blocks.num_warps,
-            num_stages=self.blocks.num_stages, **self._launch)
-        self._residual(probs, SimpleNamespace(weight=u, bias=bias), x, mod, modp, ws, -1, shape)
-
-    def _probs_buffer(self, M: int, K: int, dtype: torch.dtype, dev: torch.device):
-        """(M, K) zeros, kept: each step writes only the diagonal blocks, the rest stays 0."""
-        key = (M, K, dtype, str(dev))
-        if key not in self._probs:
-            self._probs[key] = torch.zeros(M, K, dtype=dtype, device=dev)
-        return self._probs[key]
-
     def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool):
         """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`)."""
         _attention_kernel[(B * self.m.heads,)](
@@ -673,10 +554,7 @@ class FusedActionStep:
         caches = [*cache.k, *cache.v, *(t for t in cache.ck + cache.cv if t is not None)]
         if any(t.stride(-1) != 1 for t in caches):  # the kernels step the head dim by 1
             raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
-        folded = (self.fold_cross(cache) if self.blocks.fold_cross and cache.ck[0] is not None
-                  else None)
-        fold_plan = self._fold_plan(M, B * self.m.heads * cache.ck[0].shape[2]) if folded else None
-        ws = self._workspace(M, emb_a.dtype, x.device, fold_plan)
+        ws = self._workspace(M, emb_a.dtype, x.device)
         plan = self._plan(M)
         for i, layer in enumerate(model.layers):
             if wait_layer is not None and i:
@@ -688,11 +566,7 @@ class FusedActionStep:
             self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
                             self.m.causal_actions)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"])
-            if ex.cross and folded is not None:
-                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1)
-                self._cross_folded(ws.h, folded[i], ex.co.bias, x, mod, p, ws, kmask, B, Na,
-                                   fold_plan)
-            elif ex.cross:
+            if ex.cross:
                 self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1)
                 ck, cv = cache.ck[i], cache.cv[i]
                 self._matmul(ws.h, ex.cq, ws.q, False, plan["cq"])

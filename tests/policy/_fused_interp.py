@@ -72,7 +72,7 @@ def check_step(model_over: dict | None, blocks: Blocks | None, repeatable: bool 
 
 
 @torch.no_grad()
-def check_wait_layer(blocks: Blocks | None = None) -> None:
+def check_wait_layer() -> None:
     """The step reads no layer's self-attention K/V before ``wait_layer(i)``, and nothing of
     the cache before ``wait_layer(0)`` (which also stands for the context mask and all layers'
     cross-attention K/V, made before the prefill's layers): it runs on a cache of garbage that
@@ -82,7 +82,7 @@ def check_wait_layer(blocks: Blocks | None = None) -> None:
     H = cfg.model.horizon
     sig = torch.full((3, H), 0.6)
     true = m.prefill(**args, reserve=H)
-    ref = FusedActionStep(m, blocks)(m.prefill(**args, reserve=H), inp["actions"], sig)
+    ref = FusedActionStep(m)(m.prefill(**args, reserve=H), inp["actions"], sig)
     cache = m.prefill(**args, reserve=H)
     order = []
 
@@ -101,15 +101,15 @@ def check_wait_layer(blocks: Blocks | None = None) -> None:
                 a.copy_(b)
 
     scramble()
-    out = FusedActionStep(m, blocks)(cache, inp["actions"], sig, wait_layer=fill)
+    out = FusedActionStep(m)(cache, inp["actions"], sig, wait_layer=fill)
     assert order == list(range(len(m.layers))), order
     for s in ref:
         err = float((out[s] - ref[s]).abs().max())
         assert err < 2e-5, f"{s}: filled-in-layer-by-layer vs whole cache max |diff| {err}"
     # and the check can fail: a hook that fills layer i one layer late changes the result
     scramble()
-    late = FusedActionStep(m, blocks)(cache, inp["actions"], sig,
-                                              wait_layer=lambda i: fill(max(i - 1, 0)))
+    late = FusedActionStep(m)(cache, inp["actions"], sig,
+                              wait_layer=lambda i: fill(max(i - 1, 0)))
     assert max(float((late[s] - ref[s]).abs().max()) for s in ref) > 1e-3
 
 
@@ -172,12 +172,6 @@ CASES = {
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
     "wait_layer": check_wait_layer,
-    # the cross-attention folded into the context: scores + softmax into a block-diagonal P,
-    # then P U^T through the deterministic split-K (bitwise repeatable) or fp32 atomics
-    "fold_cross": lambda: check_step(None, Blocks(fold_cross=1), packed=True),
-    "fold_cross_atomic": lambda: check_step(None, Blocks(fold_cross=1, atomic=1, bk=16, bn=16),
-                                            repeatable=False),
-    "wait_layer_fold": lambda: check_wait_layer(Blocks(fold_cross=1)),
     "euler": check_euler,
     "errors": check_errors,
 }
