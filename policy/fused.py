@@ -23,12 +23,13 @@ adds each split into the residual with fp32 atomics: 12 % faster a step, but the
 adds, and so the last bits, change from run to run.
 
 Tried and removed, each slower on the GPU (``benchmarks/results/fused_H100.json``,
-``fused_overlap_2026-12-22.json``; the code is in the history at 1aa1bd8 and 38846bc): split-K
-in the QKV and up-projection GEMMs too (2.36 against 2.06 ms a step, H100); each head's attention
-in the tail of the GEMM that makes its q (2.50 ms); L2 prefetches of the next GEMM's weights
-(2.13 / 2.52 ms), or of each kernel's own operands, before the PDL wait (1.83 against 1.65 ms,
-H200); the cross-attention's projections folded into the context keys / values, one kernel for
-the sublayer (2.02-2.52 against 1.80 ms, H100: 1.5M fp32 atomic adds a layer).
+``fused_overlap_2026-12-22.json``; the code is in the history at 1aa1bd8, 38846bc and
+5e5b64b): split-K in the QKV and up-projection GEMMs too (2.36 against 2.06 ms a step, H100);
+each head's attention in the tail of the GEMM that makes its q (2.50 ms); L2 prefetches of the
+next GEMM's weights (2.13 / 2.52 ms), or of each kernel's own operands, before the PDL wait (1.83
+against 1.65 ms, H200); the cross-attention's projections folded into the context keys / values,
+as one kernel for the sublayer (2.02-2.52 against 1.80 ms, H100: 1.5M fp32 atomic adds a layer)
+or as two (2.00-2.05 ms: the folded output GEMM is slower than the one it replaces).
 
 A first version fused each LayerNorm into the next GEMM's prologue (8 kernels a layer). It was
 slower (3.3 ms a step): every GEMM program re-read the fp32 rows and both modulation rows of
