@@ -1,6 +1,7 @@
 """The paper prefill's video-expert GEMMs (M = 2 x 124 = 248 token rows) under cuBLAS against the
-fused step's Triton GEMM (``policy/fused.py`` ``_matmul_kernel``: split-K with the deterministic
-last-arriver sum, bias in the epilogue) over tile configurations.
+fused step's Triton GEMM (``policy/fused.py`` ``_matmul_kernel``, bias in the epilogue) over tile
+configurations. The split-K configurations in ``results/prefill_gemm_H100.json`` ran on that
+kernel as it was at ef7d525, when it could split K; it no longer can, so they are not offered.
 
     python benchmarks/prefill_gemm.py --out benchmarks/results/prefill_gemm_<card>.json
 
@@ -38,38 +39,28 @@ def _cdiv(a: int, b: int) -> int:
     return -(-a // b)
 
 
-def _configs(M: int, N: int, K: int, sms: int):
-    """(BM, BN, BK, split, num_warps, num_stages) candidates: each tile with no split and with
-    the splits that bring the program count nearest the SM count from below and above."""
+def _configs():
+    """(BM, BN, BK, num_warps, num_stages) candidates: every pair of tile sizes."""
     out = []
     for bm in (64, 128, 256):
         for bn in (64, 128, 256):
-            tiles = _cdiv(M, bm) * _cdiv(N, bn)
             warps = 8 if bm * bn >= 128 * 128 else 4
             stages = 3 if bm * bn >= 128 * 256 else 4
-            for split in sorted({1, max(1, sms // tiles), max(1, _cdiv(sms, tiles))}):
-                if split > 1 and K // split < 256:
-                    continue
-                out.append((bm, bn, 64, split, warps, stages))
+            out.append((bm, bn, 64, warps, stages))
     return out
 
 
-def _triton_linear(a, w, b, out, ws, locks, cfg, pdl: bool):
-    bm, bn, bk, split, warps, stages = cfg
+def _triton_linear(a, w, b, out, cfg, pdl: bool):
+    """out = a @ w^T + b through the fused step's GEMM kernel with the tiles of ``cfg``."""
+    bm, bn, bk, warps, stages = cfg
     M, K = a.shape
     N = w.shape[0]
-    k_split = _cdiv(_cdiv(K, split), bk) * bk
-    split = _cdiv(K, k_split)
-    grid = (_cdiv(N, bn), _cdiv(M, bm), split)
-    fused._matmul_kernel[grid](
-        a, a.stride(0), w, b, out, out.stride(0), ws, locks, M, N, K, k_split,
-        k_ptr=a, v_ptr=a, skb=0, skh=0, skn=0, o_ptr=a, km_ptr=a, skm=0, hlock_ptr=locks,
-        n_rows=0, Nq=0, Nk=0, heads=0, scale=0.0, GELU=False, SPLIT=split, BM=bm, BN=bn,
-        BK=bk, pf_ptr=w, pf_bytes=0, PREFETCH=0, PDL=pdl, num_warps=warps, num_stages=stages,
-        **({"launch_pdl": True} if pdl else {}))
+    fused._matmul_kernel[(_cdiv(N, bn), _cdiv(M, bm))](
+        a, a.stride(0), w, b, out, out.stride(0), M, N, K, GELU=False, BM=bm, BN=bn, BK=bk,
+        PDL=pdl, num_warps=warps, num_stages=stages, **({"launch_pdl": True} if pdl else {}))
 
 
-def _shape_case(shape, a, dev, g, l2, sms, pdl, name, deadline) -> dict:
+def _shape_case(shape, a, dev, g, l2, pdl, name, deadline) -> dict:
     """cuBLAS and every Triton configuration on one weight shape -> its result row."""
     M = a.rows
     N, K = SHAPES[shape]
@@ -96,22 +87,18 @@ def _shape_case(shape, a, dev, g, l2, sms, pdl, name, deadline) -> dict:
         lambda w: torch.addmm(bias, x, w.t(), out=out))
     row["triton"] = []
     print(f"{shape} (N={N}, K={K}): cuBLAS {row['cublas_us']:.1f} us", flush=True)
-    for cfg in _configs(M, N, K, sms):
+    for cfg in _configs():
         if time.time() > deadline:
             row["triton"].append({"cfg": cfg, "skipped": "budget"})
             continue
-        bm, bn, bk, split, warps, stages = cfg
-        tiles = _cdiv(N, bn) * _cdiv(M, bm)
-        ws = torch.empty(split * M * N if split > 1 else 1, device=dev, dtype=torch.float32)
-        locks = torch.zeros(tiles, device=dev, dtype=torch.int32)
-        item = {"cfg": dict(zip(("bm", "bn", "bk", "split", "num_warps", "num_stages"), cfg,
-                                strict=True)), "programs": tiles * split}
+        bm, bn = cfg[:2]
+        item = {"cfg": dict(zip(("bm", "bn", "bk", "num_warps", "num_stages"), cfg, strict=True)),
+                "programs": _cdiv(N, bn) * _cdiv(M, bm)}
         try:
-            _triton_linear(x, weights[0], bias, out, ws, locks, cfg, pdl)
+            _triton_linear(x, weights[0], bias, out, cfg, pdl)
             item["max_abs_diff"] = float((out.float() - ref.float()).abs().max())
             item["us"], item["min_us"] = per_call(
-                lambda w, ws=ws, locks=locks, cfg=cfg: _triton_linear(x, w, bias, out, ws, locks,
-                                                                      cfg, pdl))
+                lambda w, cfg=cfg: _triton_linear(x, w, bias, out, cfg, pdl))
         except Exception as e:  # report, don't hide (shared memory, registers)
             item["error"] = f"{type(e).__name__}: {str(e)[:200]}"
         row["triton"].append(item)
@@ -157,7 +144,7 @@ def main(argv=None) -> int:
         if time.time() > deadline:
             res["shapes"][shape] = {"skipped": "budget"}
             continue
-        res["shapes"][shape] = _shape_case(shape, a, dev, g, l2, sms, pdl, name, deadline)
+        res["shapes"][shape] = _shape_case(shape, a, dev, g, l2, pdl, name, deadline)
         dump()
         torch.cuda.empty_cache()
     print(f"wrote {path}")

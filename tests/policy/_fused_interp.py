@@ -158,6 +158,29 @@ def check_errors() -> None:
         raise AssertionError("Blocks(bk=48) was accepted")
 
 
+@torch.no_grad()
+def check_prefill_gemm_benchmark() -> None:
+    """benchmarks/prefill_gemm.py launches the fused step's GEMM kernel by hand: on every tile
+    configuration it offers, its call equals F.linear (so the call follows the kernel's
+    signature; a stale call once broke it unnoticed, since it runs only on a GPU)."""
+    import importlib.util
+
+    import torch.nn.functional as F
+
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "benchmarks",
+                        "prefill_gemm.py")
+    spec = importlib.util.spec_from_file_location("prefill_gemm", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    g = torch.Generator().manual_seed(0)
+    a, w, b = (torch.randn(*s, generator=g) for s in ((40, 96), (72, 96), (72,)))
+    out = torch.empty(40, 72)
+    for cfg in mod._configs():
+        mod._triton_linear(a, w, b, out, cfg, pdl=False)
+        err = float((out - F.linear(a, w, b)).abs().max())
+        assert err < 1e-4, f"tiles {cfg}: max |diff| {err}"
+
+
 CASES = {
     "default": lambda: check_step(None, None, packed=True),
     "one_split": lambda: check_step(None, Blocks(target_ctas=1, bn=32, bk=32)),
@@ -172,6 +195,7 @@ CASES = {
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
     "wait_layer": check_wait_layer,
+    "prefill_gemm": check_prefill_gemm_benchmark,
     "euler": check_euler,
     "errors": check_errors,
 }
