@@ -31,6 +31,17 @@ against 1.65 ms, H200); the cross-attention's projections folded into the contex
 as one kernel for the sublayer (2.02-2.52 against 1.80 ms, H100: 1.5M fp32 atomic adds a layer)
 or as two (2.00-2.05 ms: the folded output GEMM is slower than the one it replaces).
 
+Loads before the PDL wait (``Blocks.kv_preload``, ``pre_epi``): with programmatic dependent
+launch a kernel's programs are resident while the kernel before still runs, so what they read
+that no kernel of the step writes can be in flight by then: an attention program's context
+key / value blocks (the prefill's), a GEMM's bias, adaLN gate and q/k norm weights. Two context
+blocks take the step from 1.79 to 1.73 ms on an H100 (``benchmarks/results/
+step_anatomy_2026-12-22.json``, which also has where the step's time goes by knock-out). Weight
+tiles loaded before the wait (1.83-2.09 ms) and earlier launches of the next kernel (1.77-1.79
+ms) lost and were removed: a GEMM's programs hold 128-192 KB of shared memory, so the next
+GEMM's cannot be resident beside them, and the LayerNorm before a GEMM is too short to hide its
+first loads.
+
 A first version fused each LayerNorm into the next GEMM's prologue (8 kernels a layer). It was
 slower (3.3 ms a step): every GEMM program re-read the fp32 rows and both modulation rows of
 all 64 tokens, three times the bytes of its weight slice.
@@ -73,6 +84,16 @@ class Blocks:
     num_warps: int = 4
     num_stages: int = 4
     atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
+    # Loads before the PDL wait, of operands no kernel of the step writes, issued while the
+    # kernel before still runs: ``kv_preload`` context key / value blocks of each attention
+    # program; ``pre_epi`` 1: each GEMM's epilogue operands (bias, adaLN gate, q/k norm weights).
+    kv_preload: int = 0
+    pre_epi: int = 0
+    qkv_bm: int = 0  # the QKV GEMM's row tile (0: bm)
+    wide_bn: int = 0  # the cross-q and FFN-up GEMMs' column tile (0: bn)
+    attn_stages: int = 2
+    attn_warps: int = 4
+    ln_warps: int = 4
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -88,13 +109,18 @@ class Blocks:
         return cls(**kw)
 
     def __post_init__(self):
-        for name in ("bm", "bk", "bn", "bkv"):
+        for name in ("bm", "bk", "bn", "bkv", "qkv_bm", "wide_bn"):
             v = getattr(self, name)
+            if name in ("qkv_bm", "wide_bn") and v == 0:
+                continue
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        if self.atomic not in (0, 1):
-            raise ValueError(f"Blocks.atomic must be one of (0, 1), got {self.atomic}")
-        if self.target_ctas < 1 or self.num_warps < 1 or self.num_stages < 1:
+        for name, valid in (("atomic", (0, 1)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1))):
+            if getattr(self, name) not in valid:
+                raise ValueError(f"Blocks.{name} must be one of {valid}, got "
+                                 f"{getattr(self, name)}")
+        if (self.target_ctas < 1 or self.num_warps < 1 or self.num_stages < 1
+                or self.attn_stages < 1 or self.attn_warps < 1 or self.ln_warps < 1):
             raise ValueError(f"Blocks counts must be >= 1, got {self}")
 
 
@@ -107,7 +133,8 @@ if triton is not None:
     @triton.jit
     def _enter(PDL: tl.constexpr):
         """Every kernel's start: with programmatic dependent launch, wait for the kernel before
-        this one to finish (its writes visible), then let the next one launch."""
+        this one to finish (its writes visible), then let the next one launch. What a kernel
+        loads before this reads only what no kernel of the step writes."""
         if PDL:
             tl.extra.cuda.gdc_wait()
             tl.extra.cuda.gdc_launch_dependents()
@@ -172,16 +199,40 @@ if triton is not None:
         return acc
 
     @triton.jit
+    def _vec(ptr, offs, ok):
+        """fp32 ptr[offs] (0 where not ok)."""
+        return tl.load(ptr + offs, mask=ok, other=0.0).to(tl.float32)
+
+    @triton.jit
+    def _gate_tile(offs_m, offs_n, mod_ptr, stride_modm, modp_ptr, M, N, G: tl.constexpr,
+                   BM: tl.constexpr, BN: tl.constexpr):
+        """fp32 (BM, BN) adaLN gate: column block G of the token's modulation (M, 6, N) plus
+        the layer's own (6, N); ones for G < 0 (no gate)."""
+        if G >= 0:
+            ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
+            g = (tl.load(mod_ptr + offs_m[:, None] * stride_modm + G * N + offs_n[None, :],
+                         mask=ok, other=0.0).to(tl.float32)
+                 + _vec(modp_ptr + G * N, offs_n, offs_n < N)[None, :])
+        else:
+            g = tl.full([BM, BN], 1.0, dtype=tl.float32)
+        return g
+
+    @triton.jit
     def _matmul_kernel(a_ptr, stride_am, w_ptr, b_ptr, out_ptr, stride_om, M, N, K,
                        GELU: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
-                       BK: tl.constexpr, PDL: tl.constexpr):
-        """out (M, N) = [GELU](a @ W^T + b), W (N, K); program (n-tile, m-tile)."""
-        _enter(PDL)
+                       BK: tl.constexpr, PRE_EPI: tl.constexpr, PDL: tl.constexpr):
+        """out (M, N) = [GELU](a @ W^T + b), W (N, K); program (n-tile, m-tile). PRE_EPI: the
+        bias is loaded before the PDL wait."""
         offs_n = tl.program_id(0) * BN + tl.arange(0, BN)
         offs_m = tl.program_id(1) * BM + tl.arange(0, BM)
         n_ok = offs_n < N
+        if PRE_EPI:
+            bias = _vec(b_ptr, offs_n, n_ok)
+        _enter(PDL)
         acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, 0, K, BM, BN, BK)
-        acc += tl.load(b_ptr + offs_n, mask=n_ok, other=0.0).to(tl.float32)[None, :]
+        if not PRE_EPI:
+            bias = _vec(b_ptr, offs_n, n_ok)
+        acc += bias[None, :]
         if GELU:  # tanh approximation, written with exp (portable to the interpreter)
             u = 0.7978845608028654 * (acc + 0.044715 * acc * acc * acc)
             acc = 0.5 * acc * (2.0 - 2.0 / (tl.exp(2.0 * u) + 1.0))
@@ -192,26 +243,23 @@ if triton is not None:
     def _qkv_kernel(a_ptr, stride_am, w_ptr, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr,
                     skb, skh, skn, v_ptr, svb, svh, svn, kv_at, M, K, Na, heads, qk_eps,
                     QK_NORM: tl.constexpr, HD: tl.constexpr, BM: tl.constexpr,
-                    BN: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr):
+                    BN: tl.constexpr, BK: tl.constexpr, PRE_EPI: tl.constexpr,
+                    PDL: tl.constexpr):
         """QKV projection. Program (t, m-tile): head t % heads of q, k or v (t // heads), with
         bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j] for
-        row m = b * Na + j."""
-        _enter(PDL)
+        row m = b * Na + j. PRE_EPI: bias and norm weight are loaded before the PDL wait."""
         t = tl.program_id(0)
         offs_m = tl.program_id(1) * BM + tl.arange(0, BM)
         d = tl.arange(0, BN)
         dd = d < HD
-        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, t * HD + d, dd, M, K, 0, K, BM, BN, BK)
-        _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn, v_ptr,
-                      svb, svh, svn, kv_at, M, Na, heads, qk_eps, t, offs_m, d, QK_NORM, HD)
-
-    @triton.jit
-    def _qkv_epilogue(acc, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr, skb, skh, skn,
-                      v_ptr, svb, svh, svn, kv_at, M, Na, heads, qk_eps, t, offs_m, d,
-                      QK_NORM: tl.constexpr, HD: tl.constexpr):
-        dd = d < HD
-        acc += tl.load(b_ptr + t * HD + d, mask=dd, other=0.0).to(tl.float32)[None, :]
         which = t // heads  # 0 q, 1 k, 2 v
+        if PRE_EPI:
+            bias, norm_w = _qkv_vectors(b_ptr, qn_ptr, kn_ptr, t, which, d, dd, HD)
+        _enter(PDL)
+        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, t * HD + d, dd, M, K, 0, K, BM, BN, BK)
+        if not PRE_EPI:
+            bias, norm_w = _qkv_vectors(b_ptr, qn_ptr, kn_ptr, t, which, d, dd, HD)
+        acc += bias[None, :]
         hh = t % heads
         b = offs_m // Na
         j = offs_m % Na
@@ -220,10 +268,7 @@ if triton is not None:
             if which < 2:
                 acc = tl.where(ok, acc, 0.0)
                 acc = acc / tl.sqrt(tl.sum(acc * acc, 1) / HD + qk_eps)[:, None]
-                if which == 0:
-                    acc = acc * tl.load(qn_ptr + d, mask=dd, other=0.0).to(tl.float32)[None, :]
-                else:
-                    acc = acc * tl.load(kn_ptr + d, mask=dd, other=0.0).to(tl.float32)[None, :]
+                acc = acc * norm_w[None, :]
         if which == 0:
             tl.store(q_ptr + offs_m[:, None] * stride_qm + hh * HD + d[None, :],
                      acc.to(q_ptr.dtype.element_ty), mask=ok)
@@ -235,71 +280,107 @@ if triton is not None:
             tl.store(at, acc.to(v_ptr.dtype.element_ty), mask=ok)
 
     @triton.jit
-    def _gated(acc, bias_w, offs_m, offs_n, b_ptr, mod_ptr, stride_modm, modp_ptr, M, N,
-               G: tl.constexpr):
-        """[gate *] (acc + bias_w * b): the gate is column block G of the token's modulation
-        (M, 6, N) plus the layer's own (6, N); G < 0: no gate."""
-        acc += bias_w * tl.load(b_ptr + offs_n, mask=offs_n < N, other=0.0).to(tl.float32)[None, :]
-        if G >= 0:
-            ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
-            g = (tl.load(mod_ptr + offs_m[:, None] * stride_modm + G * N + offs_n[None, :],
-                         mask=ok, other=0.0).to(tl.float32)
-                 + tl.load(modp_ptr + G * N + offs_n, mask=offs_n < N,
-                           other=0.0).to(tl.float32)[None, :])
-            acc = acc * g
-        return acc
-
-    @triton.jit
-    def _residual_epilogue(acc, offs_m, offs_n, b_ptr, x_ptr, stride_xm, mod_ptr, stride_modm,
-                           modp_ptr, M, N, G: tl.constexpr):
-        """x += [gate *] (acc + b), x fp32."""
-        ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
-        acc = _gated(acc, 1.0, offs_m, offs_n, b_ptr, mod_ptr, stride_modm, modp_ptr, M, N, G)
-        at = x_ptr + offs_m[:, None] * stride_xm + offs_n[None, :]
-        tl.store(at, tl.load(at, mask=ok, other=0.0) + acc, mask=ok)
+    def _qkv_vectors(b_ptr, qn_ptr, kn_ptr, t, which, d, dd, HD: tl.constexpr):
+        """fp32 bias of QKV tile t and the q (which 0) or k (1) RMSNorm weight (v: unused)."""
+        bias = _vec(b_ptr + t * HD, d, dd)
+        norm_w = tl.where(which == 0, _vec(qn_ptr, d, dd), _vec(kn_ptr, d, dd))
+        return bias, norm_w
 
     @triton.jit
     def _matmul_residual_kernel(a_ptr, stride_am, w_ptr, b_ptr, x_ptr, stride_xm, mod_ptr,
                                 stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K, k_split,
                                 G: tl.constexpr, SPLIT: tl.constexpr, ATOMIC: tl.constexpr,
                                 BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
-                                PDL: tl.constexpr):
+                                PRE_EPI: tl.constexpr, PDL: tl.constexpr):
         """x (M, N) fp32 += [gate *] (a @ W^T + b), a (M, K), W (N, K); split-K over axis 2.
         ATOMIC: each split adds its gated part into x with fp32 atomics (no partials, no
-        reduction, but the order of the adds, so the last bits, vary from run to run)."""
-        _enter(PDL)
+        reduction, but the order of the adds, so the last bits, vary from run to run).
+        PRE_EPI: bias and gate are loaded before the PDL wait."""
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         pid_s = tl.program_id(2)
         offs_m = pid_m * BM + tl.arange(0, BM)
         offs_n = pid_n * BN + tl.arange(0, BN)
+        n_ok = offs_n < N
+        if PRE_EPI:
+            bias = _vec(b_ptr, offs_n, n_ok)
+            gate = _gate_tile(offs_m, offs_n, mod_ptr, stride_modm, modp_ptr, M, N, G, BM, BN)
+        _enter(PDL)
         k_lo = pid_s * k_split
-        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, offs_n < N, M, K, k_lo,
+        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, k_lo,
                         k_lo + k_split, BM, BN, BK)
+        if not PRE_EPI:
+            bias = _vec(b_ptr, offs_n, n_ok)
+            gate = _gate_tile(offs_m, offs_n, mod_ptr, stride_modm, modp_ptr, M, N, G, BM, BN)
+        ok = (offs_m[:, None] < M) & n_ok[None, :]
+        at = x_ptr + offs_m[:, None] * stride_xm + offs_n[None, :]
         if SPLIT == 1:
-            _residual_epilogue(acc, offs_m, offs_n, b_ptr, x_ptr, stride_xm, mod_ptr,
-                               stride_modm, modp_ptr, M, N, G)
+            tl.store(at, tl.load(at, mask=ok, other=0.0) + (acc + bias[None, :]) * gate, mask=ok)
         elif ATOMIC:  # the bias once, by split 0
-            ok = (offs_m[:, None] < M) & (offs_n[None, :] < N)
-            acc = _gated(acc, (pid_s == 0).to(tl.float32), offs_m, offs_n, b_ptr, mod_ptr,
-                         stride_modm, modp_ptr, M, N, G)
-            tl.atomic_add(x_ptr + offs_m[:, None] * stride_xm + offs_n[None, :], acc, mask=ok,
-                          sem="relaxed")
+            acc = (acc + (pid_s == 0).to(tl.float32) * bias[None, :]) * gate
+            tl.atomic_add(at, acc, mask=ok, sem="relaxed")
         else:
             tot, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
-                                   pid_s, offs_m, offs_n, offs_n < N, M, N, SPLIT)
+                                   pid_s, offs_m, offs_n, n_ok, M, N, SPLIT)
             if last:
-                _residual_epilogue(tot, offs_m, offs_n, b_ptr, x_ptr, stride_xm, mod_ptr,
-                                   stride_modm, modp_ptr, M, N, G)
+                tl.store(at, tl.load(at, mask=ok, other=0.0) + (tot + bias[None, :]) * gate,
+                         mask=ok)
 
     @triton.jit
-    def _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, b, hh, Nq, Nk, n_free,
-                heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr, HD: tl.constexpr,
-                BQ: tl.constexpr, BD: tl.constexpr, BKV: tl.constexpr):
-        """Head hh of batch row b: softmax(q k^T * scale) v over the row's Nk keys. q and out are
-        (B * Nq, heads * HD) row-major; k / v (B, heads, Nk, HD) with strides skb, skh, skn.
-        Keys < n_free are always readable; with CAUSAL, key n_free + i is read by queries >= i;
-        with KMASK, key i only where km[b, i] != 0."""
+    def _kv_block(k_ptr, v_ptr, head, skn, k0, Nk, HD: tl.constexpr, BD: tl.constexpr,
+                  BKV: tl.constexpr):
+        """Keys and values k0:k0 + BKV (BKV, BD) of one head (offset ``head``), zero past Nk."""
+        offs_k = k0 + tl.arange(0, BKV)
+        d = tl.arange(0, BD)
+        kv = (offs_k[:, None] < Nk) & (d[None, :] < HD)
+        at = head + offs_k[:, None] * skn + d[None, :]
+        return (tl.load(k_ptr + at, mask=kv, other=0.0, cache_modifier=".cg"),
+                tl.load(v_ptr + at, mask=kv, other=0.0, cache_modifier=".cg"))
+
+    @triton.jit
+    def _softmax_block(q, kt, vt, k0, m_i, l_i, acc, km_ptr, skm, b, Nk, n_free, scale,
+                       CAUSAL: tl.constexpr, KMASK: tl.constexpr, BQ: tl.constexpr,
+                       BKV: tl.constexpr):
+        """The online softmax over keys k0:k0 + BKV (kt, vt) -> (m_i, l_i, acc) updated."""
+        offs_q = tl.arange(0, BQ)
+        offs_k = k0 + tl.arange(0, BKV)
+        s = tl.dot(q, tl.trans(kt)) * scale  # (BQ, BKV)
+        key = offs_k[None, :]
+        ok = key < Nk
+        if CAUSAL:  # action key n_free + i is read by action queries >= i
+            ok = ok & ((key < n_free) | (key - n_free <= offs_q[:, None]))
+        if KMASK:
+            keep = tl.load(km_ptr + b * skm + offs_k, mask=offs_k < Nk, other=0)
+            ok = ok & (keep != 0)[None, :]
+        s = tl.where(ok, s, float("-inf"))
+        m_new = tl.maximum(m_i, tl.max(s, 1))
+        m_use = tl.where(m_new == float("-inf"), 0.0, m_new)  # rows with nothing readable yet
+        p = tl.exp(s - m_use[:, None])
+        alpha = tl.exp(m_i - m_use)
+        l_i = l_i * alpha + tl.sum(p, 1)
+        acc = acc * alpha[:, None] + tl.dot(p.to(vt.dtype), vt)
+        return m_new, l_i, acc
+
+    @triton.jit
+    def _attention_kernel(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, Nq, Nk,
+                          n_free, heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr,
+                          HD: tl.constexpr, BQ: tl.constexpr, BD: tl.constexpr,
+                          BKV: tl.constexpr, PRE: tl.constexpr, PDL: tl.constexpr):
+        """Program (b * heads + hh): softmax(q k^T * scale) v of head hh of batch row b over the
+        row's Nk keys. q and out are (B * Nq, heads * HD) row-major; k / v (B, heads, Nk, HD)
+        with strides skb, skh, skn. Keys < n_free are always readable; with CAUSAL, key
+        n_free + i is read by queries >= i; with KMASK, key i only where km[b, i] != 0. The
+        first PRE key blocks are loaded before the PDL wait: the launcher guarantees that they
+        hold only keys no kernel of the step writes (the context)."""
+        pid = tl.program_id(0)
+        b = pid // heads
+        hh = pid % heads
+        head = b * skb + hh * skh
+        if PRE >= 1:
+            k_0, v_0 = _kv_block(k_ptr, v_ptr, head, skn, 0, Nk, HD, BD, BKV)
+        if PRE >= 2:
+            k_1, v_1 = _kv_block(k_ptr, v_ptr, head, skn, BKV, Nk, HD, BD, BKV)
+        _enter(PDL)
         A = heads * HD
         offs_q = tl.arange(0, BQ)
         d = tl.arange(0, BD)
@@ -309,43 +390,19 @@ if triton is not None:
         m_i = tl.full([BQ], float("-inf"), dtype=tl.float32)
         l_i = tl.zeros([BQ], dtype=tl.float32)
         acc = tl.zeros([BQ, BD], dtype=tl.float32)
-        head = b * skb + hh * skh
-        for k0 in range(0, Nk, BKV):
-            offs_k = k0 + tl.arange(0, BKV)
-            kv = (offs_k[:, None] < Nk) & (d[None, :] < HD)
-            at = head + offs_k[:, None] * skn + d[None, :]
-            kt = tl.load(k_ptr + at, mask=kv, other=0.0, cache_modifier=".cg")  # (BKV, BD)
-            s = tl.dot(q, tl.trans(kt)) * scale  # (BQ, BKV)
-            key = offs_k[None, :]
-            ok = key < Nk
-            if CAUSAL:  # action key n_free + i is read by action queries >= i
-                ok = ok & ((key < n_free) | (key - n_free <= offs_q[:, None]))
-            if KMASK:
-                keep = tl.load(km_ptr + b * skm + offs_k, mask=offs_k < Nk, other=0)
-                ok = ok & (keep != 0)[None, :]
-            s = tl.where(ok, s, float("-inf"))
-            m_new = tl.maximum(m_i, tl.max(s, 1))
-            m_use = tl.where(m_new == float("-inf"), 0.0, m_new)  # rows with nothing readable yet
-            p = tl.exp(s - m_use[:, None])
-            alpha = tl.exp(m_i - m_use)
-            l_i = l_i * alpha + tl.sum(p, 1)
-            vt = tl.load(v_ptr + at, mask=kv, other=0.0, cache_modifier=".cg")
-            acc = acc * alpha[:, None] + tl.dot(p.to(vt.dtype), vt)
-            m_i = m_new
+        if PRE >= 1:
+            m_i, l_i, acc = _softmax_block(q, k_0, v_0, 0, m_i, l_i, acc, km_ptr, skm, b, Nk,
+                                           n_free, scale, CAUSAL, KMASK, BQ, BKV)
+        if PRE >= 2:
+            m_i, l_i, acc = _softmax_block(q, k_1, v_1, BKV, m_i, l_i, acc, km_ptr, skm, b, Nk,
+                                           n_free, scale, CAUSAL, KMASK, BQ, BKV)
+        for k0 in range(PRE * BKV, Nk, BKV):
+            kt, vt = _kv_block(k_ptr, v_ptr, head, skn, k0, Nk, HD, BD, BKV)
+            m_i, l_i, acc = _softmax_block(q, kt, vt, k0, m_i, l_i, acc, km_ptr, skm, b, Nk,
+                                           n_free, scale, CAUSAL, KMASK, BQ, BKV)
         out = acc / tl.where(l_i > 0, l_i, 1.0)[:, None]
         tl.store(o_ptr + (b * Nq + offs_q)[:, None] * A + hh * HD + d[None, :],
                  out.to(o_ptr.dtype.element_ty), mask=qk)
-
-    @triton.jit
-    def _attention_kernel(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, Nq, Nk,
-                          n_free, heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr,
-                          HD: tl.constexpr, BQ: tl.constexpr, BD: tl.constexpr,
-                          BKV: tl.constexpr, PDL: tl.constexpr):
-        """Program (b * heads + head): :func:`_attend` of that batch row and head."""
-        _enter(PDL)
-        pid = tl.program_id(0)
-        _attend(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, pid // heads,
-                pid % heads, Nq, Nk, n_free, heads, scale, CAUSAL, KMASK, HD, BQ, BD, BKV)
 
 
 class _Workspace:
@@ -366,14 +423,17 @@ class _Workspace:
 
 @dataclass(frozen=True)
 class _Launch:
-    """One GEMM's launch shape: output tiles along N and M, K splits, K per split, and the
-    output's width (the fp32 partials of a split GEMM take ``split x cols`` floats a row)."""
+    """One GEMM's launch shape: output tiles along N and M, K splits, K per split, the
+    output's width (the fp32 partials of a split GEMM take ``split x cols`` floats a row), and
+    the tile's rows and columns."""
 
     n_tiles: int
     m_tiles: int
     split: int
     k_split: int
     cols: int
+    bm: int
+    bn: int
 
 
 class FusedActionStep:
@@ -399,6 +459,7 @@ class FusedActionStep:
         self.pdl = bool(pdl)
         # programmatic dependent launch (sm90+): each kernel launches while the one before drains
         self._launch = {"PDL": self.pdl, **({"launch_pdl": True} if self.pdl else {})}
+        self._gemm = {**self._launch, "PRE_EPI": bool(self.blocks.pre_epi)}
         self._ws: dict = {}
         self._plans: dict = {}
         # the step's input (action encoders, time MLP and modulation) and output (norm, heads)
@@ -428,18 +489,17 @@ class FusedActionStep:
         return self.model._decode_actions(x.view(B, Na, D).to(emb_a.dtype), emb_a, counts)
 
     # --- launch shapes ----------------------------------------------------------------------
-    def _bm(self, M: int) -> int:
-        return min(self.blocks.bm, _pow2(M))
-
-    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool) -> _Launch:
-        """Tiles of (M, N) of ``bn`` columns; ``split_k``: and K splits until tiles x splits
-        reaches at most ``target_ctas``."""
+    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool,
+               bm: int = 0) -> _Launch:
+        """Tiles of (M, N) of ``bm`` (0: Blocks.bm; at most pow2(M)) x ``bn``; ``split_k``: and
+        K splits until tiles x splits reaches at most ``target_ctas``."""
         bl = self.blocks
-        tiles = triton.cdiv(N, bn) * triton.cdiv(M, self._bm(M))
+        bm = min(bm or bl.bm, _pow2(M))
+        tiles = triton.cdiv(N, bn) * triton.cdiv(M, bm)
         split = max(1, min(bl.target_ctas // tiles, triton.cdiv(K, bl.bk))) if split_k else 1
         k_split = triton.cdiv(triton.cdiv(K, split), bl.bk) * bl.bk
-        return _Launch(triton.cdiv(N, bn), triton.cdiv(M, self._bm(M)),
-                       triton.cdiv(K, k_split), k_split, N)
+        return _Launch(triton.cdiv(N, bn), triton.cdiv(M, bm), triton.cdiv(K, k_split), k_split,
+                       N, bm, bn)
 
     def _plan(self, M: int) -> dict[str, _Launch]:
         """Launch shape of each GEMM of a layer at M token rows: the three whose epilogue adds
@@ -450,9 +510,9 @@ class FusedActionStep:
             self._plans[M] = {
                 # one program per head of q, k and v: tiles of pow2(head_dim) columns each
                 "qkv": self._shape(M, 3 * m.heads * _pow2(m.head_dim), D, _pow2(m.head_dim),
-                                   False),
-                "cq": self._shape(M, A, D, bl.bn, False),
-                "up": self._shape(M, F, D, bl.bn, False),
+                                   False, bl.qkv_bm),
+                "cq": self._shape(M, A, D, bl.wide_bn or bl.bn, False),
+                "up": self._shape(M, F, D, bl.wide_bn or bl.bn, False),
                 "o": self._shape(M, D, A, bl.bn, True),
                 "co": self._shape(M, D, A, bl.bn, True),
                 "down": self._shape(M, D, F, bl.bn, True),
@@ -476,7 +536,7 @@ class FusedActionStep:
         _ln_mod_kernel[(M,)](
             x, x.stride(0), mod, mod.stride(0), modp, x if w is None else w,
             x if w is None else ln.bias, out, out.stride(0), K, ln.eps, SH=sh, SC=sc,
-            AFFINE=w is not None, BK=_pow2(K), num_warps=4, **self._launch)
+            AFFINE=w is not None, BK=_pow2(K), num_warps=self.blocks.ln_warps, **self._launch)
 
     def _attn_args(self, k, v, km, Nq: int, Nk: int) -> dict:
         """The attention arguments a kernel takes (k / v: (B, heads, Nk, hd) with equal
@@ -497,8 +557,8 @@ class FusedActionStep:
         bl = self.blocks
         _matmul_kernel[(shape.n_tiles, shape.m_tiles)](
             a, a.stride(0), lin.weight, lin.bias, out, out.stride(0), M, lin.weight.shape[0], K,
-            GELU=gelu, BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **self._launch)
+            GELU=gelu, BM=shape.bm, BN=shape.bn, BK=bl.bk, num_warps=bl.num_warps,
+            num_stages=bl.num_stages, **self._gemm)
 
     def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch):
         """x += [gate column ``gate`` of mod + modp] * lin(a); ``gate`` -1: no gate."""
@@ -508,8 +568,8 @@ class FusedActionStep:
         _matmul_residual_kernel[(s.n_tiles, s.m_tiles, s.split)](
             a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), mod, mod.stride(0), modp,
             ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bool(bl.atomic),
-            BM=self._bm(M), BN=bl.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **self._launch)
+            BM=s.bm, BN=s.bn, BK=bl.bk, num_warps=bl.num_warps,
+            num_stages=bl.num_stages, **self._gemm)
 
     def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch):
         """q -> ws.q, k / v -> the cache's action slots."""
@@ -521,14 +581,20 @@ class FusedActionStep:
             a, a.stride(0), ex.qkv.weight, ex.qkv.bias, qn, kn, ws.q, ws.q.stride(0), kc,
             kc.stride(0), kc.stride(1), kc.stride(2), vc, vc.stride(0), vc.stride(1),
             vc.stride(2), n_ctx, M, K, Na, m.heads, ex.q_norm.eps if m.qk_norm else 0.0,
-            QK_NORM=m.qk_norm, HD=m.head_dim, BM=self._bm(M), BN=_pow2(m.head_dim), BK=bl.bk,
-            num_warps=bl.num_warps, num_stages=bl.num_stages, **self._launch)
+            QK_NORM=m.qk_norm, HD=m.head_dim, BM=shape.bm, BN=shape.bn, BK=bl.bk,
+            num_warps=bl.num_warps, num_stages=bl.num_stages, **self._gemm)
 
-    def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool):
-        """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`)."""
+    def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool,
+                   n_stable: int):
+        """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`);
+        keys < ``n_stable`` are written by no kernel of the step (the context), so key blocks
+        wholly inside them may be loaded before the PDL wait."""
+        Nk, bkv = attn["Nk"], attn["BKV"]
+        stable = triton.cdiv(Nk, bkv) if n_stable >= Nk else n_stable // bkv
         _attention_kernel[(B * self.m.heads,)](
-            q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal, num_warps=self.blocks.num_warps,
-            num_stages=2, **attn, **self._launch)
+            q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal,
+            PRE=min(self.blocks.kv_preload, stable), num_warps=self.blocks.attn_warps,
+            num_stages=self.blocks.attn_stages, **attn, **self._launch)
 
     # --- the step ------------------------------------------------------------------------------
     @torch.no_grad()
@@ -565,14 +631,14 @@ class FusedActionStep:
             self._ln(x, mod, p, ex.norm1, ws.h, 0, 1)
             self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"])
             self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
-                            self.m.causal_actions)
+                            self.m.causal_actions, n_ctx)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"])
             if ex.cross:
                 self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1)
                 ck, cv = cache.ck[i], cache.cv[i]
                 self._matmul(ws.h, ex.cq, ws.q, False, plan["cq"])
                 self._attention(ws.q, ws.o, B, self._attn_args(ck, cv, kmask, Na, ck.shape[2]),
-                                0, False)
+                                0, False, ck.shape[2])
                 self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"])
             self._ln(x, mod, p, ex.norm2, ws.h, 3, 4)
             self._matmul(ws.h, ex.ffn[0], ws.f, True, plan["up"])

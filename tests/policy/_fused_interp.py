@@ -29,9 +29,11 @@ def _setup(model_over: dict | None = None, seed: int = 0):
     with torch.no_grad():  # O(1) velocities, so an absolute tolerance means something
         for head in m.action_head.values():
             head.weight.normal_(0.0, 0.3)
-        for name, p in m.layers.named_parameters():  # the model starts them at zero
+        for name, p in m.layers.named_parameters():  # the model starts them at zero / one
             if ".action." in f".{name}" and name.endswith("bias"):
                 p.normal_(0.0, 0.2)
+            elif ".action." in f".{name}" and "norm" in name:  # q/k RMSNorm, cross LayerNorm
+                p.normal_(1.0, 0.3)
     inp = model_inputs(cfg, COUNTS, seed=3)
     inp["text_mask"][0, 5:] = False  # a padded instruction: the cross-attention key mask
     inp["text_mask"][2, 1:] = False
@@ -191,6 +193,18 @@ CASES = {
     "atomic_splits": lambda: check_step(None, Blocks(atomic=1, bk=16, bn=16), repeatable=False),
     # a head dim that is no power of two (as the small preset's 48): QKV tiles wider than a
     # head, cross-q tiles that do not nest with heads
+    # operands loaded before the PDL wait: context key blocks (several, in blocks of 16, for
+    # the self-attention; all for the cross-attention), the GEMM epilogues' bias / gate /
+    # norm weights, with atomic and with deterministic split-K, and without qk norm or gate
+    "preload": lambda: check_step(None, Blocks(kv_preload=2, pre_epi=1, bk=16, bn=16, bkv=16,
+                                               target_ctas=12, atomic=1), repeatable=False),
+    "preload_det": lambda: check_step(None, Blocks(kv_preload=1, pre_epi=1)),
+    "preload_plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
+                                         "qk_norm": False}, Blocks(kv_preload=2, pre_epi=1,
+                                                                   bkv=16)),
+    # per-GEMM tiles: QKV row tiles of 16 (24 rows: two, one partial), cross-q / FFN-up
+    # columns of 16 while the residual GEMMs keep 32
+    "gemm_tiles": lambda: check_step(None, Blocks(qkv_bm=16, wide_bn=16)),
     "hd24": lambda: check_step({"head_dim": 24}, None),
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
