@@ -57,7 +57,8 @@ def _triton_linear(a, w, b, out, cfg, pdl: bool):
     N = w.shape[0]
     fused._matmul_kernel[(_cdiv(N, bn), _cdiv(M, bm))](
         a, a.stride(0), w, b, out, out.stride(0), M, N, K, GELU=False, BM=bm, BN=bn, BK=bk,
-        PDL=pdl, num_warps=warps, num_stages=stages, **({"launch_pdl": True} if pdl else {}))
+        PRE_EPI=False, PDL=pdl, num_warps=warps, num_stages=stages,
+        **({"launch_pdl": True} if pdl else {}))
 
 
 def _shape_case(shape, a, dev, g, l2, pdl, name, deadline) -> dict:
