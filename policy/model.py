@@ -379,7 +379,9 @@ class MoTLayer(nn.Module):
         h = ex.norm1(x) * (1 + sc1) + sh1
         return h, (g1, sh2, sc2, g2)
 
-    def _post(self, ex: _Expert, x, attn_o, mods, ck, cv, ctx_mask):
+    def _post(self, ex: _Expert, x, attn_o, mods, ck, cv, ctx_mask, ffn=None):
+        """The expert's output projection, cross-attention and FFN after the joint attention;
+        ``ffn(ex, h)`` replaces ``ex.ffn(h)`` (the same function computed another way)."""
         g1, sh2, sc2, g2 = mods
         B, h, N, hd = attn_o.shape
         x = x + g1 * ex.o(attn_o.transpose(1, 2).reshape(B, N, h * hd))
@@ -387,7 +389,8 @@ class MoTLayer(nn.Module):
             q = ex.heads_split(ex.cq(ex.norm_x(x)))  # (B, h, N, hd)
             c = attention(q, ck, cv, ctx_mask, self.attn_impl)  # (B, h, N, hd)
             x = x + ex.co(c.transpose(1, 2).reshape(B, N, h * hd))
-        x = x + g2 * ex.ffn(ex.norm2(x) * (1 + sc2) + sh2)
+        h = ex.norm2(x) * (1 + sc2) + sh2
+        x = x + g2 * (ex.ffn(h) if ffn is None else ffn(ex, h))
         return x
 
     def forward(self, xv, xa, mod_v, mod_a, ctx, ctx_mask, mask, past=None, ctx_a_kv=None,

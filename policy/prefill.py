@@ -21,6 +21,11 @@ Measured on an H100 (2026-12-22, ``benchmarks/results/fused_H100.json``): the pa
 prefill 8.18 against 9.26 ms for the whole-graph one; ``ActionSampler`` uses it by default in the
 CUDA-graph static-KV modes on a GPU. Its ``after_layer`` hook is what lets the sampler start the
 first Euler step layer by layer on a third stream before the prefill has finished.
+
+On CUDA each expert's FFN runs its up projection, bias and GELU (tanh) as one cuBLASLt GEMM
+(:func:`ffn_gelu_epilogue`) instead of a GEMM and a GELU kernel that reads back its (B, N, ffn)
+output: the paper preset's prefill 8.37 -> 8.12 ms on an H100
+(``benchmarks/results/step_anatomy_2026-12-22.json``).
 """
 
 from __future__ import annotations
@@ -31,7 +36,24 @@ import torch
 
 from .model import KVCache, MoTLayer, UniWAM, attention, with_action_slots
 
-__all__ = ["TwoStreamPrefill"]
+__all__ = ["TwoStreamPrefill", "ffn_gelu_epilogue"]
+
+
+def ffn_gelu_epilogue(ex, h: torch.Tensor) -> torch.Tensor:
+    """``ex.ffn(h)`` (Linear, GELU (tanh), Linear) with the up projection's bias and GELU as
+    the epilogue of its GEMM (cuBLASLt; CUDA only): the (B, N, ffn) activation is written once
+    instead of written, read and written again by a separate GELU kernel. The GELU is applied
+    to the fp32 accumulator before rounding. h (B, N, D) -> (B, N, D)."""
+    up, down = ex.ffn[0], ex.ffn[2]
+    B, N, D = h.shape
+    u = torch._addmm_activation(up.bias, h.reshape(B * N, D), up.weight.t(), use_gelu=True)
+    return down(u.view(B, N, -1))
+
+
+def _epilogue_ok(model: UniWAM) -> bool:
+    """Every expert's FFN is Linear, tanh GELU, Linear (what :func:`ffn_gelu_epilogue` does)."""
+    return all(isinstance(ex.ffn[1], torch.nn.GELU) and ex.ffn[1].approximate == "tanh"
+               for layer in model.layers for ex in (layer.video, layer.action))
 
 
 def _expert_qkv(ex, x: torch.Tensor, mod: torch.Tensor):
@@ -60,7 +82,8 @@ class TwoStreamPrefill:
     weights of :meth:`UniWAM.pack_context_kv`) is required: the action expert then reads its
     cross-attention keys from the one GEMM before the streams fork."""
 
-    def __init__(self, model: UniWAM, compile: bool = True, options: dict | None = None):
+    def __init__(self, model: UniWAM, compile: bool = True, options: dict | None = None,
+                 gelu_epilogue: bool = True):
         if model.arch == "separate":
             raise ValueError("TwoStreamPrefill runs one action expert a layer; arch 'separate' "
                              "has two (use UniWAM.prefill)")
@@ -73,6 +96,8 @@ class TwoStreamPrefill:
         if compile:
             fns = tuple(torch.compile(f, dynamic=False, options=options) for f in fns)
         self._inputs, self._qkv, self._attend, self._out = fns
+        # on CUDA, each FFN's up projection + GELU as one cuBLASLt GEMM (ffn_gelu_epilogue)
+        self.gelu_epilogue = bool(gelu_epilogue) and _epilogue_ok(model)
         self._side: dict[torch.device, torch.cuda.Stream] = {}
 
     def _stream(self, dev: torch.device):
@@ -97,6 +122,7 @@ class TwoStreamPrefill:
         ctx, ctx_mask, xv, xa, mod_v, mod_a, packed = self._inputs(
             counts, lat_cur, text_ids, text_mask, state, state_valid, ctx_kv)
         mask = m._mask(("prefill",), dev)
+        ffn = ffn_gelu_epilogue if self.gelu_epilogue and dev.type == "cuda" else None
         side = self._stream(dev)
         main = torch.cuda.current_stream(dev) if side is not None else None
 
@@ -137,8 +163,9 @@ class TwoStreamPrefill:
                 break
             wait(side, main)
             with on_side():
-                xa = self._out(layer, ex_a, xa, o[:, :, Nv:], mods_a, ck_a, cv_a, ctx_mask)
-            xv = self._out(layer, ex_v, xv, o[:, :, :Nv], mods_v, ck_v, cv_v, ctx_mask)
+                xa = self._out(layer, ex_a, xa, o[:, :, Nv:], mods_a, ck_a, cv_a, ctx_mask,
+                               ffn=ffn)
+            xv = self._out(layer, ex_v, xv, o[:, :, :Nv], mods_v, ck_v, cv_v, ctx_mask, ffn=ffn)
             hold.append(o)
         wait(main, side)
         del hold

@@ -124,3 +124,27 @@ def test_two_stream_prefill_refuses_what_it_cannot_run():
                                              f"'fused\\+cudagraph'.*got mode '{mode}'"):
             ActionSampler(m, tok, mode=mode, prefill_streams=streams, overlap_first_step=True)
     assert not ActionSampler(m, tok, mode="compilefull").overlap_first_step
+
+
+def test_ffn_gelu_epilogue_computes_the_experts_ffn():
+    """The CUDA prefill's FFN (up projection, bias and tanh GELU in one cuBLASLt call) wires
+    the weights as ``ex.ffn`` does. On this CPU ``_addmm_activation`` applies the exact GELU,
+    which differs from the tanh one by at most 5e-4, so the bound is that gap carried through
+    the down projection; a missing bias or a transposed weight misses it by orders."""
+    from uniwam_policy.prefill import ffn_gelu_epilogue
+
+    m = _model()
+    ex = m.layers[0].video
+    with torch.no_grad():
+        for p in ex.ffn.parameters():
+            p.normal_(0.0, 0.3)
+        h = torch.randn(2, 5, ex.ffn[0].in_features)
+        ref = ex.ffn(h)
+        got = ffn_gelu_epilogue(ex, h)
+        assert got.shape == ref.shape
+        gap = float((got - ref).abs().max())
+        assert gap < 1e-3 * float(ref.abs().max()), gap
+        bias = ex.ffn[0].bias.clone()
+        ex.ffn[0].bias.zero_()  # the check can fail: the up projection without its bias
+        assert float((ffn_gelu_epilogue(ex, h) - ref).abs().max()) > 100 * gap
+        ex.ffn[0].bias.copy_(bias)
