@@ -5,7 +5,7 @@ Why: at M = rows x H = 64 tokens the step is latency-bound, not bandwidth-bound.
 and cuDNN run about 23 kernels per action layer (2.70 ms a step for the paper preset on an H200,
 against 0.34 ms to read its weights once). Here one action layer is 11 kernels (7 without
 text/state cross-attention), and the step takes 1.78-2.02 ms on the same card
-(``benchmarks/results/fused_H200.json``):
+(``benchmarks/results/fused_H200.json``; 1.59 ms on an H100 with the defaults and ``bn=64, atomic=1``):
 
 1. LayerNorm + adaLN modulation of the fp32 residual stream, one program per token;
 2. QKV GEMM with bias and per-head q/k RMSNorm in its epilogue, which writes q to a buffer and
@@ -34,13 +34,20 @@ or as two (2.00-2.05 ms: the folded output GEMM is slower than the one it replac
 Loads before the PDL wait (``Blocks.kv_preload``, ``pre_epi``): with programmatic dependent
 launch a kernel's programs are resident while the kernel before still runs, so what they read
 that no kernel of the step writes can be in flight by then: an attention program's context
-key / value blocks (the prefill's), a GEMM's bias, adaLN gate and q/k norm weights. Two context
-blocks take the step from 1.79 to 1.73 ms on an H100 (``benchmarks/results/
-step_anatomy_2026-12-22.json``, which also has where the step's time goes by knock-out). Weight
+key / value blocks (the prefill's), a GEMM's bias, adaLN gate and q/k norm weights. Weight
 tiles loaded before the wait (1.83-2.09 ms) and earlier launches of the next kernel (1.77-1.79
 ms) lost and were removed: a GEMM's programs hold 128-192 KB of shared memory, so the next
 GEMM's cannot be resident beside them, and the LayerNorm before a GEMM is too short to hide its
 first loads.
+
+The defaults (``benchmarks/results/step_anatomy_2026-12-22.json``, one H100, with ``bn=64,
+atomic=1`` and PDL; where the step's time goes by knock-out is there too): two context blocks
+before the wait, attention in 8 warps and 3 stages, LayerNorm in 8 warps take the step from
+1.79 to 1.71 ms; the epilogue vectors before the wait to 1.63; cross-q / FFN-up column tiles of
+16 (``wide_bn``; 192 and 256 programs instead of 48 and 64) to 1.59. Slower, so not defaults:
+QKV row tiles of 32 (1.86 ms), more K splits (``target_ctas`` 192 / 256: 1.81-1.83), K tiles of
+64 (1.75), 3 GEMM stages (1.71), and QKV column tiles across heads with the q/k RMSNorm moved
+into the attention kernel (1.63-1.74 ms; code at c7e4a1f).
 
 A first version fused each LayerNorm into the next GEMM's prologue (8 kernels a layer). It was
 slower (3.3 ms a step): every GEMM program re-read the fp32 rows and both modulation rows of
@@ -87,16 +94,15 @@ class Blocks:
     # Loads before the PDL wait, of operands no kernel of the step writes, issued while the
     # kernel before still runs: ``kv_preload`` context key / value blocks of each attention
     # program; ``pre_epi`` 1: each GEMM's epilogue operands (bias, adaLN gate, q/k norm weights).
-    kv_preload: int = 0
-    pre_epi: int = 0
+    kv_preload: int = 2
+    pre_epi: int = 1
     qkv_bm: int = 0  # the QKV GEMM's row tile (0: bm)
-    # the QKV GEMM's column tile; 0: one program per head, which RMSNorms its q / k in the
-    # epilogue; else tiles of qkv_bn columns (more programs), q / k normed by the attention
-    qkv_bn: int = 0
-    wide_bn: int = 0  # the cross-q and FFN-up GEMMs' column tile (0: bn)
-    attn_stages: int = 2
-    attn_warps: int = 4
-    ln_warps: int = 4
+    # the cross-q and FFN-up GEMMs' column tile (0: bn); narrow, so that these GEMMs, which do
+    # not split K, still fill the SMs (paper preset: 192 and 256 programs, not 48 and 64)
+    wide_bn: int = 16
+    attn_stages: int = 3
+    attn_warps: int = 8
+    ln_warps: int = 8
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -112,9 +118,9 @@ class Blocks:
         return cls(**kw)
 
     def __post_init__(self):
-        for name in ("bm", "bk", "bn", "bkv", "qkv_bm", "qkv_bn", "wide_bn"):
+        for name in ("bm", "bk", "bn", "bkv", "qkv_bm", "wide_bn"):
             v = getattr(self, name)
-            if name in ("qkv_bm", "qkv_bn", "wide_bn") and v == 0:
+            if name in ("qkv_bm", "wide_bn") and v == 0:
                 continue
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
@@ -245,54 +251,49 @@ if triton is not None:
     @triton.jit
     def _qkv_kernel(a_ptr, stride_am, w_ptr, b_ptr, qn_ptr, kn_ptr, q_ptr, stride_qm, k_ptr,
                     skb, skh, skn, v_ptr, svb, svh, svn, kv_at, M, K, Na, heads, qk_eps,
-                    QK_NORM: tl.constexpr, HEAD_TILES: tl.constexpr, HD: tl.constexpr,
-                    BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
-                    PRE_EPI: tl.constexpr, PDL: tl.constexpr):
-        """QKV projection + bias. Program (t, m-tile): with HEAD_TILES head t % heads of q, k or
-        v (t // heads), whose q / k it RMSNorms (QK_NORM); else columns t * BN: t * BN + BN of
-        the (M, 3 * heads * HD) product, which may span heads and q / k / v. q -> q (M, heads *
-        HD); k / v -> cache[b, head, kv_at + j] for row m = b * Na + j. PRE_EPI: bias and norm
-        weight are loaded before the PDL wait."""
+                    QK_NORM: tl.constexpr, HD: tl.constexpr, BM: tl.constexpr,
+                    BN: tl.constexpr, BK: tl.constexpr, PRE_EPI: tl.constexpr,
+                    PDL: tl.constexpr):
+        """QKV projection. Program (t, m-tile): head t % heads of q, k or v (t // heads), with
+        bias and q/k RMSNorm; q -> q (M, heads * HD), k / v -> cache[b, head, kv_at + j] for
+        row m = b * Na + j. PRE_EPI: bias and norm weight are loaded before the PDL wait."""
         t = tl.program_id(0)
         offs_m = tl.program_id(1) * BM + tl.arange(0, BM)
         d = tl.arange(0, BN)
-        A = heads * HD
-        if HEAD_TILES:
-            cols = t * HD + d
-            c_ok = d < HD
-        else:
-            cols = t * BN + d
-            c_ok = cols < 3 * A
-        which = t // heads  # HEAD_TILES: 0 q, 1 k, 2 v
+        dd = d < HD
+        which = t // heads  # 0 q, 1 k, 2 v
         if PRE_EPI:
-            bias = _vec(b_ptr, cols, c_ok)
-            if QK_NORM:
-                norm_w = tl.where(which == 0, _vec(qn_ptr, d, c_ok), _vec(kn_ptr, d, c_ok))
+            bias, norm_w = _qkv_vectors(b_ptr, qn_ptr, kn_ptr, t, which, d, dd, HD)
         _enter(PDL)
-        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, cols, c_ok, M, K, 0, K, BM, BN, BK)
+        acc = _dot_tile(a_ptr, stride_am, w_ptr, offs_m, t * HD + d, dd, M, K, 0, K, BM, BN, BK)
         if not PRE_EPI:
-            bias = _vec(b_ptr, cols, c_ok)
-            if QK_NORM:
-                norm_w = tl.where(which == 0, _vec(qn_ptr, d, c_ok), _vec(kn_ptr, d, c_ok))
+            bias, norm_w = _qkv_vectors(b_ptr, qn_ptr, kn_ptr, t, which, d, dd, HD)
         acc += bias[None, :]
-        ok = (offs_m[:, None] < M) & c_ok[None, :]
-        if QK_NORM:  # only with HEAD_TILES: a program holds whole heads
+        hh = t % heads
+        b = offs_m // Na
+        j = offs_m % Na
+        ok = (offs_m[:, None] < M) & dd[None, :]
+        if QK_NORM:
             if which < 2:
                 acc = tl.where(ok, acc, 0.0)
                 acc = acc / tl.sqrt(tl.sum(acc * acc, 1) / HD + qk_eps)[:, None]
                 acc = acc * norm_w[None, :]
-        # each column's destination: q, k or v (part), head hh, channel dc
-        part = cols // A
-        hh = (cols % A) // HD
-        dc = cols % HD
-        b = offs_m // Na
-        j = offs_m % Na
-        tl.store(q_ptr + offs_m[:, None] * stride_qm + cols[None, :],
-                 acc.to(q_ptr.dtype.element_ty), mask=ok & (part == 0)[None, :])
-        at = k_ptr + (b * skb + (kv_at + j) * skn)[:, None] + (hh * skh + dc)[None, :]
-        tl.store(at, acc.to(k_ptr.dtype.element_ty), mask=ok & (part == 1)[None, :])
-        at = v_ptr + (b * svb + (kv_at + j) * svn)[:, None] + (hh * svh + dc)[None, :]
-        tl.store(at, acc.to(v_ptr.dtype.element_ty), mask=ok & (part == 2)[None, :])
+        if which == 0:
+            tl.store(q_ptr + offs_m[:, None] * stride_qm + hh * HD + d[None, :],
+                     acc.to(q_ptr.dtype.element_ty), mask=ok)
+        elif which == 1:
+            at = k_ptr + (b * skb + hh * skh + (kv_at + j) * skn)[:, None] + d[None, :]
+            tl.store(at, acc.to(k_ptr.dtype.element_ty), mask=ok)
+        else:
+            at = v_ptr + (b * svb + hh * svh + (kv_at + j) * svn)[:, None] + d[None, :]
+            tl.store(at, acc.to(v_ptr.dtype.element_ty), mask=ok)
+
+    @triton.jit
+    def _qkv_vectors(b_ptr, qn_ptr, kn_ptr, t, which, d, dd, HD: tl.constexpr):
+        """fp32 bias of QKV tile t and the q (which 0) or k (1) RMSNorm weight (v: unused)."""
+        bias = _vec(b_ptr + t * HD, d, dd)
+        norm_w = tl.where(which == 0, _vec(qn_ptr, d, dd), _vec(kn_ptr, d, dd))
+        return bias, norm_w
 
     @triton.jit
     def _matmul_residual_kernel(a_ptr, stride_am, w_ptr, b_ptr, x_ptr, stride_xm, mod_ptr,
@@ -370,27 +371,16 @@ if triton is not None:
         return m_new, l_i, acc
 
     @triton.jit
-    def _rms_rows(x, w_ptr, d, eps, HD: tl.constexpr):
-        """Each row of x (R, BD; zero past HD) RMSNormed over its HD channels, times w[d], in
-        x's dtype (fp32 inside)."""
-        xf = x.to(tl.float32)
-        xf = xf / tl.sqrt(tl.sum(xf * xf, 1) / HD + eps)[:, None]
-        return (xf * _vec(w_ptr, d, d < HD)[None, :]).to(x.dtype)
-
-    @triton.jit
     def _attention_kernel(q_ptr, k_ptr, v_ptr, skb, skh, skn, o_ptr, km_ptr, skm, Nq, Nk,
-                          n_free, heads, scale, qn_ptr, kn_ptr, qk_eps, CAUSAL: tl.constexpr,
-                          KMASK: tl.constexpr, QK_NORM: tl.constexpr, HD: tl.constexpr,
-                          BQ: tl.constexpr, BD: tl.constexpr, BKV: tl.constexpr,
-                          PRE: tl.constexpr, PDL: tl.constexpr):
+                          n_free, heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr,
+                          HD: tl.constexpr, BQ: tl.constexpr, BD: tl.constexpr,
+                          BKV: tl.constexpr, PRE: tl.constexpr, PDL: tl.constexpr):
         """Program (b * heads + hh): softmax(q k^T * scale) v of head hh of batch row b over the
         row's Nk keys. q and out are (B * Nq, heads * HD) row-major; k / v (B, heads, Nk, HD)
         with strides skb, skh, skn. Keys < n_free are always readable; with CAUSAL, key
         n_free + i is read by queries >= i; with KMASK, key i only where km[b, i] != 0. The
         first PRE key blocks are loaded before the PDL wait: the launcher guarantees that they
-        hold only keys no kernel of the step writes (the context). QK_NORM: q and the keys from
-        n_free on (the action slots, as the QKV GEMM left them) get the per-head RMSNorm here,
-        and the normed keys are written back, so the cache ends as with the norm in the GEMM."""
+        hold only keys no kernel of the step writes (the context)."""
         pid = tl.program_id(0)
         b = pid // heads
         hh = pid % heads
@@ -406,8 +396,6 @@ if triton is not None:
         qk = (offs_q[:, None] < Nq) & (d[None, :] < HD)
         q = tl.load(q_ptr + (b * Nq + offs_q)[:, None] * A + hh * HD + d[None, :], mask=qk,
                     other=0.0, cache_modifier=".cg")
-        if QK_NORM:
-            q = _rms_rows(q, qn_ptr, d, qk_eps, HD)
         m_i = tl.full([BQ], float("-inf"), dtype=tl.float32)
         l_i = tl.zeros([BQ], dtype=tl.float32)
         acc = tl.zeros([BQ, BD], dtype=tl.float32)
@@ -419,13 +407,6 @@ if triton is not None:
                                            n_free, scale, CAUSAL, KMASK, BQ, BKV)
         for k0 in range(PRE * BKV, Nk, BKV):
             kt, vt = _kv_block(k_ptr, v_ptr, head, skn, k0, Nk, HD, BD, BKV)
-            if QK_NORM:
-                if k0 + BKV > n_free:  # the block holds action keys: norm, write them back
-                    offs_k = k0 + tl.arange(0, BKV)
-                    act = (offs_k >= n_free) & (offs_k < Nk)
-                    kt = tl.where(act[:, None], _rms_rows(kt, kn_ptr, d, qk_eps, HD), kt)
-                    tl.store(k_ptr + head + offs_k[:, None] * skn + d[None, :], kt,
-                             mask=act[:, None] & (d[None, :] < HD))
             m_i, l_i, acc = _softmax_block(q, kt, vt, k0, m_i, l_i, acc, km_ptr, skm, b, Nk,
                                            n_free, scale, CAUSAL, KMASK, BQ, BKV)
         out = acc / tl.where(l_i > 0, l_i, 1.0)[:, None]
@@ -536,11 +517,9 @@ class FusedActionStep:
             m, bl = self.m, self.blocks
             A, D, F = m.heads * m.head_dim, m.action_dim, m.action_ffn
             self._plans[M] = {
-                # one program per head of q, k and v (tiles of pow2(head_dim) columns), or
-                # tiles of qkv_bn columns across heads
-                "qkv": (self._shape(M, 3 * A, D, bl.qkv_bn, False, bl.qkv_bm) if bl.qkv_bn
-                        else self._shape(M, 3 * m.heads * _pow2(m.head_dim), D,
-                                         _pow2(m.head_dim), False, bl.qkv_bm)),
+                # one program per head of q, k and v: tiles of pow2(head_dim) columns each
+                "qkv": self._shape(M, 3 * m.heads * _pow2(m.head_dim), D, _pow2(m.head_dim),
+                                   False, bl.qkv_bm),
                 "cq": self._shape(M, A, D, bl.wide_bn or bl.bn, False),
                 "up": self._shape(M, F, D, bl.wide_bn or bl.bn, False),
                 "o": self._shape(M, D, A, bl.bn, True),
@@ -602,8 +581,7 @@ class FusedActionStep:
             num_stages=bl.num_stages, **self._gemm)
 
     def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch):
-        """q -> ws.q, k / v -> the cache's action slots (q and k normed unless
-        ``Blocks.qkv_bn``: then the self-attention kernel norms them)."""
+        """q -> ws.q, k / v -> the cache's action slots."""
         m, bl = self.m, self.blocks
         M, K = a.shape
         qn = ex.q_norm.weight if m.qk_norm else a  # unused without qk_norm
@@ -612,25 +590,18 @@ class FusedActionStep:
             a, a.stride(0), ex.qkv.weight, ex.qkv.bias, qn, kn, ws.q, ws.q.stride(0), kc,
             kc.stride(0), kc.stride(1), kc.stride(2), vc, vc.stride(0), vc.stride(1),
             vc.stride(2), n_ctx, M, K, Na, m.heads, ex.q_norm.eps if m.qk_norm else 0.0,
-            QK_NORM=m.qk_norm and not bl.qkv_bn, HEAD_TILES=not bl.qkv_bn, HD=m.head_dim,
-            BM=shape.bm, BN=shape.bn, BK=bl.bk,
+            QK_NORM=m.qk_norm, HD=m.head_dim, BM=shape.bm, BN=shape.bn, BK=bl.bk,
             num_warps=bl.num_warps, num_stages=bl.num_stages, **self._gemm)
 
     def _attention(self, q, out, B: int, attn: dict, n_free: int, causal: bool,
-                   n_stable: int, norm=None):
+                   n_stable: int):
         """out = attention of q (B * Nq, heads * hd) over ``attn``'s keys (:meth:`_attn_args`);
         keys < ``n_stable`` are written by no kernel of the step (the context), so key blocks
-        wholly inside them may be loaded before the PDL wait. ``norm``: the expert whose q / k
-        RMSNorm the kernel applies to q and to the keys from ``n_free`` on (the QKV GEMM left
-        them unnormed)."""
+        wholly inside them may be loaded before the PDL wait."""
         Nk, bkv = attn["Nk"], attn["BKV"]
         stable = triton.cdiv(Nk, bkv) if n_stable >= Nk else n_stable // bkv
-        if norm is not None and n_stable > n_free:
-            raise ValueError("keys normed in the attention are written by it: not stable")
-        qn, kn = (norm.q_norm.weight, norm.k_norm.weight) if norm is not None else (q, q)
         _attention_kernel[(B * self.m.heads,)](
-            q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal, qn_ptr=qn, kn_ptr=kn,
-            qk_eps=norm.q_norm.eps if norm is not None else 0.0, QK_NORM=norm is not None,
+            q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal,
             PRE=min(self.blocks.kv_preload, stable), num_warps=self.blocks.attn_warps,
             num_stages=self.blocks.attn_stages, **attn, **self._launch)
 
@@ -669,8 +640,7 @@ class FusedActionStep:
             self._ln(x, mod, p, ex.norm1, ws.h, 0, 1)
             self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"])
             self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
-                            self.m.causal_actions, n_ctx,
-                            ex if self.m.qk_norm and self.blocks.qkv_bn else None)
+                            self.m.causal_actions, n_ctx)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"])
             if ex.cross:
                 self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1)

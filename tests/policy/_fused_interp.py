@@ -205,12 +205,9 @@ CASES = {
     # per-GEMM tiles: QKV row tiles of 16 (24 rows: two, one partial), cross-q / FFN-up
     # columns of 16 while the residual GEMMs keep 32
     "gemm_tiles": lambda: check_step(None, Blocks(qkv_bm=16, wide_bn=16)),
-    # QKV column tiles across heads (two heads a tile; with a head dim of 24, tiles that also
-    # straddle the q / k / v boundaries), q / k normed by the attention over key blocks of 16
-    # (one holds context and action keys); and without qk norm
-    "qkv_tiles": lambda: check_step(None, Blocks(qkv_bn=64, bkv=16)),
-    "qkv_tiles_hd24": lambda: check_step({"head_dim": 24}, Blocks(qkv_bn=16, qkv_bm=16)),
-    "qkv_tiles_plain": lambda: check_step({"qk_norm": False}, Blocks(qkv_bn=32, kv_preload=0)),
+    # nothing before the PDL wait, every GEMM on the one column tile, the first defaults
+    "no_preload": lambda: check_step(None, Blocks(kv_preload=0, pre_epi=0, wide_bn=0,
+                                                  attn_stages=2, attn_warps=4, ln_warps=4)),
     "hd24": lambda: check_step({"head_dim": 24}, None),
     "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
