@@ -57,7 +57,9 @@ Numerics: the residual stream stays fp32 through the step; the eager model round
 weights' dtype after every op. GEMM and attention inputs are in the weights' dtype with fp32
 accumulation. Only arch "mixed" (UniWAM itself) is supported.
 
-Tests run these kernels on CPU through Triton's interpreter (``TRITON_INTERPRET=1``).
+Tests run these kernels on CPU through Triton's interpreter (``TRITON_INTERPRET=1``), and
+compile them for sm_90 as the paper preset launches them (``benchmarks/fused_compile.py``: shared
+memory, pipelined GEMM loads), so a tile spec is vetted before it costs device time.
 """
 
 from __future__ import annotations
