@@ -28,8 +28,6 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import inference as bench  # noqa: E402  (also makes uniwam_policy importable from a checkout)
 from uniwam_policy import fused  # noqa: E402
-from uniwam_policy.config import get_preset  # noqa: E402
-from uniwam_policy.model import UniWAM  # noqa: E402
 
 KERNELS = ("_ln_mod_kernel", "_qkv_kernel", "_attention_kernel", "_matmul_kernel",
            "_matmul_residual_kernel")
@@ -50,25 +48,15 @@ class _Recorder:
 
 
 def step_case(preset: str) -> tuple:
-    """A one-layer bf16 model of ``preset``'s widths on the CPU, prefilled for two rows (manip
-    + nav) -> (model, cache, noise, act_sigma), the arguments of one action step."""
-    cfg = get_preset(preset).replace(model={"layers": 1})
-    torch.manual_seed(0)
-    model = UniWAM(cfg).to(torch.bfloat16).eval()
-    counts = {"manip": 1, "nav": 1}
-    B, m = 2, cfg.model
-    C, (lh, lw) = cfg.tokenizer.latent_channels, cfg.tokenizer.latent_hw
-    g = torch.Generator().manual_seed(0)
-    lat = torch.randn(B, C, 1, lh, lw, generator=g).to(torch.bfloat16)
-    ids, tmask = model.text.tokenize(["pick up the red cup", "go to the kitchen table"])
-    state = torch.randn(B, m.state_dim, generator=g).to(torch.bfloat16)
-    sv = torch.ones(B, dtype=torch.bool)
-    noise = {s: torch.randn(1, m.horizon, bench.STREAM_DIMS[s], generator=g)
-             for s in ("manip", "nav")}
+    """A one-layer bf16 model of ``preset``'s widths on the CPU with the latency benchmarks'
+    inputs, prefilled -> (model, cache, noise, act_sigma), the arguments of one action step."""
+    cfg, model, tok, counts, frame, ids, tmask, state, sv, noise = bench.latency_setup(
+        preset, torch.device("cpu"), torch.bfloat16, layers=1)
+    H = cfg.model.horizon
     with torch.no_grad():
-        cache = model.prefill(counts, lat, ids, tmask, state, sv,
-                              reserve=model.action_tokens(m.horizon))
-    return model, cache, noise, torch.full((B, m.horizon), 0.5)
+        cache = model.prefill(counts, tok.encode_current(frame), ids, tmask, state, sv,
+                              reserve=model.action_tokens(H))
+    return model, cache, noise, torch.full((frame.shape[0], H), 0.5)
 
 
 def record_launches(case: tuple, blocks: fused.Blocks, pdl: bool = True) -> list:

@@ -201,12 +201,14 @@ def _sampler(model, tok, steps, mode, pdl):
                          prefill_streams=streams, overlap_first_step=overlap)
 
 
-def latency_setup(preset, dev, dtype):
+def latency_setup(preset, dev, dtype, layers: int | None = None):
     """The latency benchmarks' model and inputs: random weights (seed 0) in ``dtype``, one manip
     and one nav row, a random frame, two instructions, a random state, and noise of the
-    horizon. -> (cfg, model, tokenizer, counts, frame, text_ids, text_mask, state, state_valid,
-    noise)."""
+    horizon; ``layers``: that many layers instead of the preset's. -> (cfg, model, tokenizer,
+    counts, frame, text_ids, text_mask, state, state_valid, noise)."""
     cfg = _preset(preset)
+    if layers is not None:
+        cfg = cfg.replace(model={"layers": layers})
     torch.manual_seed(0)
     with torch.device(dev):
         model = UniWAM(cfg)
