@@ -10,7 +10,8 @@ loads aligned) is better found here. It builds a one-layer model of the preset's
 ``FusedActionStep`` with every kernel launch recorded instead of run, and compiles each distinct
 launch ahead of time for ``--arch`` with the argument specialisation Triton's JIT would apply
 (16-byte-aligned pointers, integers divisible by 16). Per kernel it prints and records the
-shared memory, the stages asked for and what they imply for the GEMMs' loads in flight. CPU
+shared memory, the stages asked for and what they imply for the GEMMs' loads in flight, and the
+registers and spills ``ptxas -v`` reports. CPU
 only: the numbers come from Triton's compiler, not a GPU; the Triton here may differ from the
 device's (the JSON records both versions it knows).
 """
@@ -20,7 +21,10 @@ from __future__ import annotations
 import argparse
 import inspect
 import os
+import re
+import subprocess
 import sys
+import tempfile
 import time
 
 import torch
@@ -118,6 +122,25 @@ def _gemm_stage_bytes(name: str, c: dict) -> int:
     return 2 * c["BK"] * (c["BM"] + c["BN"])
 
 
+def _ptxas_usage(ptx: str, arch: int) -> dict:
+    """Registers a thread and spill bytes (stores) of a kernel's PTX, from ``ptxas -v`` (the
+    one Triton ships) -> {"regs": int, "spill_bytes": int}, or {} where ptxas cannot say."""
+    from triton.backends.nvidia.compiler import get_ptxas
+
+    with tempfile.TemporaryDirectory() as tmp:
+        src = os.path.join(tmp, "k.ptx")
+        with open(src, "w") as f:
+            f.write(ptx)
+        suffix = "a" if arch >= 90 else ""
+        r = subprocess.run([get_ptxas(arch).path, "-v", f"--gpu-name=sm_{arch}{suffix}", src,
+                            "-o", os.path.join(tmp, "k.cubin")], capture_output=True, text=True)
+    regs = re.search(r"Used (\d+) registers", r.stderr)
+    spill = re.search(r"(\d+) bytes spill stores", r.stderr)
+    if r.returncode or not regs:
+        return {}
+    return {"regs": int(regs.group(1)), "spill_bytes": int(spill.group(1)) if spill else 0}
+
+
 def compile_launches(log: list, arch: int = 90) -> list[dict]:
     """Compile each distinct launch of ``log`` for sm_``arch`` -> one row per kernel
     variant: name, constexprs, warps / stages, shared bytes, the stage bytes of a GEMM, the
@@ -144,6 +167,7 @@ def compile_launches(log: list, arch: int = 90) -> list[dict]:
                                          attrs=attrs), target=target, options=opts)
             row["shared_bytes"] = int(k.metadata.shared)
             row["stage_bytes"] = _gemm_stage_bytes(row["kernel"], cnames)
+            row.update(_ptxas_usage(k.asm["ptx"], arch))
         except Exception as e:  # report, don't hide: this is what the tool is for
             row["error"] = f"{type(e).__name__}: {str(e)[:400]}"
         rows[key] = row
@@ -194,11 +218,12 @@ def main(argv=None) -> int:
         out["specs"].append({"blocks": spec, "kernels": rows, "problems": problems})
         print(f"--blocks {spec!r}")
         for r in rows:
-            info = r.get("error") or (f"shared {r['shared_bytes'] / 1024:.0f} KiB"
+            info = r.get("error") or (f"{r.get('regs', '?')} regs, {r.get('spill_bytes', '?')} B "
+                                      f"spilled, shared {r['shared_bytes'] / 1024:.0f} KiB"
                                       + (f", {r['shared_bytes'] // r['stage_bytes']} GEMM stages "
                                          f"of {r['stage_bytes'] // 1024} KiB"
                                          if r["stage_bytes"] else ""))
-            print(f"  {r['kernel']:<24} x{r['launches']:<2} warps {r.get('num_warps')} "
+            print(f"  {r['kernel']:<24} warps {r.get('num_warps')} "
                   f"stages {r.get('num_stages')}: {info}")
         for msg in problems:
             print(f"  PROBLEM {msg}")

@@ -35,6 +35,8 @@ def test_default_and_fastest_tiles_compile_and_pipeline_for_sm90(fc, case):
         assert len(gemms) == 6
         for r in gemms:  # four stages of tiles in flight: the loads are pipelined
             assert r["shared_bytes"] >= r["num_stages"] * r["stage_bytes"], r
+        # no register spills (ptxas -v): what the device's kernels would run as
+        assert all(r["regs"] <= 255 and r["spill_bytes"] == 0 for r in rows), rows
         qkv = next(r for r in rows if r["kernel"] == "_qkv_kernel")
         assert qkv["grid"] == [72, 1]  # a program per head of q, k and v; 64 rows in one tile
         split = [r for r in rows if r["kernel"] == "_matmul_residual_kernel"]
@@ -58,3 +60,15 @@ def test_unpipelined_gemms_are_flagged(fc):
     assert fc.check([{**row, "shared_bytes": 81920}]) == []
     assert "CompilationError" in fc.check([{"kernel": "_matmul_kernel", "constexprs": {},
                                             "error": "CompilationError: x"}])[0]
+
+
+def test_spills_are_reported(fc, case):
+    """The deterministic split-K at 64-column tiles runs out of registers in the residual
+    GEMMs that sum 8 or more partials (one reason it is slower than bn=32 on the GPU)."""
+    from uniwam_policy.fused import Blocks
+
+    log = [launch for launch in fc.record_launches(case, Blocks(bn=64))
+           if launch[0].fn.__name__ == "_matmul_residual_kernel"]
+    rows = fc.compile_launches(log)
+    assert len(rows) == 3 and any(r["spill_bytes"] for r in rows), rows
+    assert not fc.check(rows)  # spills are reported, not refused
