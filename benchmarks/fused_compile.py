@@ -103,7 +103,7 @@ def _signature(jit_fn, args, kw):
             sig[n] = "*" + _DTYPES[v.dtype]
             if v.data_ptr() % 16 == 0:
                 attrs[(i,)] = [["tt.divisibility", 16]]
-        elif isinstance(v, bool) or isinstance(v, int):
+        elif isinstance(v, int):  # bools too
             sig[n] = "i32" if -2**31 <= int(v) < 2**31 else "i64"
             if int(v) % 16 == 0:
                 attrs[(i,)] = [["tt.divisibility", 16]]

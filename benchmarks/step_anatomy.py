@@ -93,8 +93,10 @@ STEP_VARIANTS = {
     "all empty (same grids)": (dict.fromkeys(CLASSES, "empty"), ""),
     "all empty (one program each)": (dict.fromkeys(CLASSES, "empty1"), ""),
     "all skip (step inputs / outputs only)": (dict.fromkeys(CLASSES, "skip"), ""),
-    "attn_stages=3": ({}, "attn_stages=3"),
-    "ln_warps=8": ({}, "ln_warps=8"),
+    # the attention / LayerNorm launch shapes the Blocks defaults replaced (see fused.py)
+    "attn_stages=2": ({}, "attn_stages=2"),
+    "attn_warps=4": ({}, "attn_warps=4"),
+    "ln_warps=4": ({}, "ln_warps=4"),
 }
 
 
