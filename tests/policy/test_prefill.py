@@ -148,3 +148,22 @@ def test_ffn_gelu_epilogue_computes_the_experts_ffn():
         ex.ffn[0].bias.zero_()  # the check can fail: the up projection without its bias
         assert float((ffn_gelu_epilogue(ex, h) - ref).abs().max()) > 100 * gap
         ex.ffn[0].bias.copy_(bias)
+
+
+def test_additive_mask_is_the_bool_mask_as_an_aligned_bias():
+    """The two-stream prefill hands SDPA this bias instead of its bool masks: the same
+    attention, and row strides of a multiple of 16 elements (so SDPA's fused kernels take it
+    without padding a copy each call); a wrong fill value or a dropped mask would fail."""
+    from uniwam_policy.prefill import additive_mask
+
+    g = torch.Generator().manual_seed(0)
+    mask = torch.rand(2, 1, 5, 33, generator=g) > 0.4
+    mask[..., 0] = True  # every query reads something
+    bias = additive_mask(mask, torch.float32)
+    assert bias.shape == mask.shape and bias.stride(-2) % 16 == 0 and bias.stride(-1) == 1
+    assert torch.equal(bias == 0, mask) and torch.isneginf(bias[~mask]).all()
+    q, k, v = (torch.randn(2, 3, n, 8, generator=g) for n in (5, 33, 33))
+    ref = torch.nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    got = torch.nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=bias)
+    torch.testing.assert_close(got, ref, atol=1e-6, rtol=0)
+    assert not torch.allclose(ref, torch.nn.functional.scaled_dot_product_attention(q, k, v))
