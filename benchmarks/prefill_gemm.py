@@ -61,6 +61,28 @@ def _triton_linear(a, w, b, out, cfg, pdl: bool):
         **({"launch_pdl": True} if pdl else {}))
 
 
+def _inductor_case(x, weights, bias, ref, per_call) -> dict:
+    """F.linear compiled with inductor's GEMM autotuning (cuBLAS, Triton templates and, on
+    sm90, the persistent TMA templates; the autotune log names the winner) -> its row."""
+    from torch._inductor import config as ind
+
+    ind.max_autotune_gemm = True
+    ind.max_autotune_gemm_backends = "ATEN,TRITON"
+    ind.triton.enable_persistent_tma_matmul = True
+    lin = torch.compile(F.linear, dynamic=False)
+    try:
+        t0 = time.time()
+        y = lin(x, weights[0], bias)
+        item = {"compile_s": round(time.time() - t0, 1),
+                "max_abs_diff": float((y.float() - ref.float()).abs().max())}
+        item["us"], item["min_us"] = per_call(lambda w: lin(x, w, bias))
+    except Exception as e:  # report, don't hide
+        item = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+    finally:
+        ind.max_autotune_gemm = False
+    return item
+
+
 def _shape_case(shape, a, dev, g, l2, pdl, name, deadline) -> dict:
     """cuBLAS and every Triton configuration on one weight shape -> its result row."""
     M = a.rows
@@ -86,9 +108,12 @@ def _shape_case(shape, a, dev, g, l2, pdl, name, deadline) -> dict:
            "flops_at_989_tflops_us": 2 * M * N * K / 989e12 * 1e6}
     row["cublas_us"], row["cublas_min_us"] = per_call(
         lambda w: torch.addmm(bias, x, w.t(), out=out))
+    if a.inductor:
+        row["inductor"] = _inductor_case(x, weights, bias, ref, per_call)
+        print(f"  inductor max-autotune: {row['inductor']}", flush=True)
     row["triton"] = []
     print(f"{shape} (N={N}, K={K}): cuBLAS {row['cublas_us']:.1f} us", flush=True)
-    for cfg in _configs():
+    for cfg in [] if a.no_triton else _configs():
         if time.time() > deadline:
             row["triton"].append({"cfg": cfg, "skipped": "budget"})
             continue
@@ -120,6 +145,9 @@ def main(argv=None) -> int:
     p.add_argument("--reps", type=int, default=24, help="GEMM calls per graph")
     p.add_argument("--iters", type=int, default=20)
     p.add_argument("--budget-s", type=float, default=240.0, help="stop starting cases after")
+    p.add_argument("--inductor", action="store_true",
+                   help="also time F.linear under inductor's GEMM autotuning (persistent TMA)")
+    p.add_argument("--no-triton", action="store_true", help="skip the fused kernel's tiles")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if not torch.cuda.is_available():

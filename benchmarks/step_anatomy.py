@@ -179,6 +179,22 @@ def _prefill_part(model, counts, lat, ids, tmask, state, sv, reserve, iters, out
         dump()
 
 
+def _prefill_profile_part(model, counts, lat, ids, tmask, state, sv, reserve, out, dump):
+    """Kernel table of one two-stream prefill (run outside a graph; the kernels' own times)."""
+    from uniwam_policy.prefill import TwoStreamPrefill
+
+    ctx_kv = model.pack_context_kv()
+    p = TwoStreamPrefill(model, options={"triton.enable_pdl": True})
+    with torch.no_grad():
+        for _ in range(2):  # compile, warm up
+            p(counts, lat, ids, tmask, state, sv, reserve=reserve, ctx_kv=ctx_kv)
+        out["prefill_kernels"] = bench._profile(
+            lambda: p(counts, lat, ids, tmask, state, sv, reserve=reserve, ctx_kv=ctx_kv),
+            top=30)
+    print(json.dumps(out["prefill_kernels"], indent=1), flush=True)
+    dump()
+
+
 def _linear_us(M, K, N, copies, iters, fn=F.linear) -> float:
     """us per call of ``fn(x (M, K), W (N, K), b (N,))`` over ``copies`` distinct weights, so
     no call finds its weights in L2."""
@@ -235,7 +251,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--preset", default="paper")
     p.add_argument("--blocks", default="bn=64,atomic=1", help="fused.Blocks spec of the step")
-    p.add_argument("--parts", default="step,prefill,gemms")
+    p.add_argument("--parts", default="step,prefill,gemms",
+                   help="comma list of step, prefill, prefill_profile, gemms")
     p.add_argument("--iters", type=int, default=30)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
@@ -268,6 +285,8 @@ def main(argv=None) -> int:
     if "prefill" in parts:
         _prefill_part(model, counts, lat, ids, tmask, state, sv, reserve, a.iters, out, dump,
                       cache)
+    if "prefill_profile" in parts:
+        _prefill_profile_part(model, counts, lat, ids, tmask, state, sv, reserve, out, dump)
     if "gemms" in parts:
         _gemm_part(model, a.iters, out, dump)
     print(f"wrote {path}")
