@@ -58,7 +58,9 @@ def step_case(preset: str) -> tuple:
         preset, torch.device("cpu"), torch.bfloat16, layers=1)
     H = cfg.model.horizon
     with torch.no_grad():
-        cache = model.prefill(counts, tok.encode_current(frame), ids, tmask, state, sv,
+        # the tokenizer in fp32: its bf16 convolutions take about a minute on a CPU
+        lat = tok.float().encode_current(frame.float()).to(torch.bfloat16)
+        cache = model.prefill(counts, lat, ids, tmask, state, sv,
                               reserve=model.action_tokens(H))
     return model, cache, noise, torch.full((frame.shape[0], H), 0.5)
 

@@ -27,12 +27,21 @@ On CUDA each expert's FFN runs its up projection, bias and GELU (tanh) as one cu
 output: the paper preset's prefill 8.37 -> 8.12 ms on an H100
 (``benchmarks/results/step_anatomy_2026-12-22.json``).
 
-Each expert's QKV phase writes its keys / values straight into one buffer holding every layer's
-K/V (with the action slots zeroed once), instead of the joint attention concatenating video and
-action K/V and then the static-KV slots onto them (three copies a layer); SDPA gets the masks as
-additive biases made once (:func:`additive_mask`) instead of converting and padding the bool
-masks in 87 kernels a call. H100, same machine, new / old / new: the prefill 7.76 / 8.06 / 7.77
-ms, the paper call 23.89 / 24.25 / 23.90 ms (``benchmarks/results/prefill_2026-12-22.json``).
+Three cuts of the prefill's small kernels (H100, new against old on one machine each time,
+``benchmarks/results/prefill_2026-12-22.json``):
+
+- each expert's queries, keys and values are written straight into the layer's joint query
+  buffer and one buffer holding every layer's K/V (action slots zeroed once), instead of the
+  joint attention concatenating them and then the static-KV slots onto them; SDPA gets the
+  masks as additive biases made once (:func:`additive_mask`) instead of converting and padding
+  the bool masks in 87 kernels a call: the prefill 8.06 -> 7.76 ms, the call 24.25 -> 23.89 ms;
+- on CUDA the head split, q/k RMSNorm and those writes are one Triton kernel
+  (:func:`split_heads_into`) where inductor made four: 7.89 -> 7.38 ms, 24.08 -> 23.56 ms
+  against the first cut alone;
+- every prefill token is clean (sigma 0), so the adaLN bases are one row a batch row,
+  broadcast, and the output phase adds its gates up where it reads them instead of the QKV
+  phase materializing six modulation rows a token. This and the kernel against the first cut
+  alone, on a third machine: 7.98 -> 7.10 ms, 23.95 -> 23.17 ms.
 """
 
 from __future__ import annotations
@@ -41,9 +50,15 @@ import contextlib
 
 import torch
 
+try:
+    import triton
+    import triton.language as tl
+except ImportError:  # the CPU paths need no Triton
+    triton = None
+
 from .model import KVCache, MoTLayer, UniWAM, attention
 
-__all__ = ["TwoStreamPrefill", "additive_mask", "ffn_gelu_epilogue"]
+__all__ = ["TwoStreamPrefill", "additive_mask", "ffn_gelu_epilogue", "split_heads_into"]
 
 
 def ffn_gelu_epilogue(ex, h: torch.Tensor) -> torch.Tensor:
@@ -75,24 +90,93 @@ def _epilogue_ok(model: UniWAM) -> bool:
                for layer in model.layers for ex in (layer.video, layer.action))
 
 
-def _expert_qkv(ex, x: torch.Tensor, mod: torch.Tensor, kv: torch.Tensor, at: int):
-    """adaLN-modulated norm and QKV of one expert; its keys / values are written straight into
-    the layer's cache ``kv`` (2, B, h, Nbuf, hd) at key positions at:at + N (in the q/k norm's
-    kernel, not by a concatenation after it) -> q (B, h, N, hd) and the modulation."""
-    h, mods = MoTLayer._pre(ex, x, mod)
-    q, k, v = ex.qkv_heads(h)
+def _expert_qkv(ex, x: torch.Tensor, mod: torch.Tensor, q: torch.Tensor, kv: torch.Tensor,
+                at: int) -> None:
+    """adaLN-modulated norm and QKV of one expert, its per-head q / k RMSNorm, and its queries,
+    keys and values written straight into the layer's joint buffers ``q`` (B, h, Nq, hd) and
+    ``kv`` (2, B, h, Nbuf, hd) at token positions at:at + N (in the norm's kernel, not by
+    concatenations after it)."""
+    qe, k, v = ex.qkv_heads(MoTLayer._pre(ex, x, mod)[0])
     N = x.shape[1]
+    q[:, :, at:at + N].copy_(qe)
     kv[0, :, :, at:at + N].copy_(k)
     kv[1, :, :, at:at + N].copy_(v)
-    return q, mods
 
 
-def _joint_attention(layer: MoTLayer, q_v, q_a, kv: torch.Tensor, n_ctx: int, mask):
+def _expert_pre_qkv(ex, x: torch.Tensor, mod: torch.Tensor) -> torch.Tensor:
+    """The first half of :func:`_expert_qkv`, for :func:`split_heads_into` -> qkv (B, N, 3A)."""
+    return ex.qkv(MoTLayer._pre(ex, x, mod)[0])
+
+
+def _expert_out(layer: MoTLayer, ex, x, attn_o, mod, ck, cv, ctx_mask, ffn=None):
+    """``MoTLayer._post`` from the adaLN base ``mod`` itself: the gates and the second norm's
+    modulation are added up in the kernels that read them, not materialized by the QKV phase
+    for this one."""
+    return MoTLayer._post(layer, ex, x, attn_o, MoTLayer._pre(ex, x, mod)[1], ck, cv, ctx_mask,
+                          ffn=ffn)
+
+
+if triton is not None:
+
+    @triton.jit
+    def _split_heads_kernel(qkv_ptr, q_ptr, k_ptr, v_ptr, qn_ptr, kn_ptr, M, N, at, sqb, sqh,
+                            sqn, skb, skh, skn, eps, A: tl.constexpr, HD: tl.constexpr,
+                            BD: tl.constexpr, BR: tl.constexpr, QK_NORM: tl.constexpr):
+        """Program (row tile, head hh): q, k, v of head hh of rows r = b * N + n of qkv
+        (M, 3A), q and k RMSNorm-ed over the head dim in fp32, -> q[b, hh, at + n],
+        k / v[b, hh, at + n] (strides sq*, sk*; k and v share theirs)."""
+        r = tl.program_id(0) * BR + tl.arange(0, BR)
+        hh = tl.program_id(1)
+        d = tl.arange(0, BD)
+        ok = (r < M)[:, None] & (d < HD)[None, :]
+        src = qkv_ptr + r[:, None] * (3 * A) + hh * HD + d[None, :]
+        q = tl.load(src, mask=ok, other=0.0).to(tl.float32)
+        k = tl.load(src + A, mask=ok, other=0.0).to(tl.float32)
+        v = tl.load(src + 2 * A, mask=ok, other=0.0)
+        if QK_NORM:
+            wq = tl.load(qn_ptr + d, mask=d < HD, other=0.0).to(tl.float32)
+            wk = tl.load(kn_ptr + d, mask=d < HD, other=0.0).to(tl.float32)
+            q = q / tl.sqrt(tl.sum(q * q, 1) / HD + eps)[:, None] * wq[None, :]
+            k = k / tl.sqrt(tl.sum(k * k, 1) / HD + eps)[:, None] * wk[None, :]
+        b = r // N
+        n = at + r % N
+        tl.store(q_ptr + (b * sqb + hh * sqh + n * sqn)[:, None] + d[None, :],
+                 q.to(q_ptr.dtype.element_ty), mask=ok)
+        kv_at = (b * skb + hh * skh + n * skn)[:, None] + d[None, :]
+        tl.store(k_ptr + kv_at, k.to(k_ptr.dtype.element_ty), mask=ok)
+        tl.store(v_ptr + kv_at, v.to(v_ptr.dtype.element_ty), mask=ok)
+
+
+def split_heads_into(ex, qkv: torch.Tensor, q: torch.Tensor, kv: torch.Tensor, at: int,
+                     rows: int = 32) -> None:
+    """The second half of :func:`_expert_qkv` as one Triton kernel: qkv (B, N, 3A) of expert
+    ``ex`` -> its heads' q / k (RMSNorm-ed where the model has q/k norm) and v, written into
+    ``q`` (B, h, Nq, hd) and ``kv`` (2, B, h, Nbuf, hd) at token positions at:at + N. Inductor
+    made four kernels of it (both norms' statistics, then k and v written separately)."""
+    if triton is None:
+        raise ImportError("split_heads_into needs the `triton` package")
+    B, N, A3 = qkv.shape
+    hd, heads = ex.head_dim, ex.heads
+    if (A3 != 3 * heads * hd or not qkv.is_contiguous() or q.stride(-1) != 1
+            or kv[0].stride() != kv[1].stride() or kv.stride(-1) != 1):
+        raise ValueError(f"split_heads_into wants a contiguous (B, N, 3 x {heads} x {hd}) qkv "
+                         f"and buffers with a unit head-dim stride; got qkv "
+                         f"{tuple(qkv.shape)} (contiguous {qkv.is_contiguous()}), q strides "
+                         f"{q.stride()}, kv strides {kv.stride()}")
+    norm = not isinstance(ex.q_norm, torch.nn.Identity)
+    k, v = kv[0], kv[1]
+    _split_heads_kernel[(triton.cdiv(B * N, rows), heads)](
+        qkv, q, k, v, ex.q_norm.weight if norm else qkv, ex.k_norm.weight if norm else qkv,
+        B * N, N, at, q.stride(0), q.stride(1), q.stride(2), k.stride(0), k.stride(1),
+        k.stride(2), ex.q_norm.eps if norm else 0.0, A=heads * hd, HD=hd,
+        BD=max(16, triton.next_power_of_2(hd)), BR=rows, QK_NORM=norm)
+
+
+def _joint_attention(layer: MoTLayer, q: torch.Tensor, kv: torch.Tensor, n_ctx: int, mask):
     """The two experts' joint attention (video tokens first, as ``MoTLayer.forward`` orders
-    them) over the layer's cached keys / values ``kv[:, ..., :n_ctx, :]`` -> o (B, h, Nv + Na,
-    hd)."""
-    return attention(torch.cat([q_v, q_a], 2), kv[0, :, :, :n_ctx], kv[1, :, :, :n_ctx], mask,
-                     layer.attn_impl)
+    them) of the layer's queries ``q`` over its cached keys / values ``kv[:, ..., :n_ctx, :]``
+    -> o (B, h, Nv + Na, hd)."""
+    return attention(q, kv[0, :, :, :n_ctx], kv[1, :, :, :n_ctx], mask, layer.attn_impl)
 
 
 class TwoStreamPrefill:
@@ -104,7 +188,7 @@ class TwoStreamPrefill:
     cross-attention keys from the one GEMM before the streams fork."""
 
     def __init__(self, model: UniWAM, compile: bool = True, options: dict | None = None,
-                 gelu_epilogue: bool = True):
+                 gelu_epilogue: bool = True, split_kernel: bool | None = None):
         if model.arch == "separate":
             raise ValueError("TwoStreamPrefill runs one action expert a layer; arch 'separate' "
                              "has two (use UniWAM.prefill)")
@@ -113,10 +197,17 @@ class TwoStreamPrefill:
                              "without them the prefill has no action expert work to overlap")
         self.model = model
         # the experts' outputs (o, cross-attention, FFN) are MoTLayer._post, taking the layer
-        fns = (model.prefill_inputs, _expert_qkv, _joint_attention, MoTLayer._post)
+        # (the QKV phases' LayerNorm is dead code there: inductor drops it)
+        fns = (model.prefill_inputs, _expert_qkv, _expert_pre_qkv, _joint_attention,
+               _expert_out)
         if compile:
             fns = tuple(torch.compile(f, dynamic=False, options=options) for f in fns)
-        self._inputs, self._qkv, self._attend, self._out = fns
+        self._inputs, self._qkv, self._pre_qkv, self._attend, self._out = fns
+        # each expert's head split / q-k norm / K-V write as one Triton kernel
+        # (split_heads_into): None = on CUDA where Triton is installed
+        if split_kernel and triton is None:
+            raise ImportError("TwoStreamPrefill(split_kernel=True) needs the `triton` package")
+        self.split_kernel = split_kernel
         # on CUDA, each FFN's up projection + GELU as one cuBLASLt GEMM (ffn_gelu_epilogue)
         self.gelu_epilogue = bool(gelu_epilogue) and _epilogue_ok(model)
         self._side: dict[torch.device, torch.cuda.Stream] = {}
@@ -162,6 +253,15 @@ class TwoStreamPrefill:
             if stream is not None:
                 stream.wait_stream(other)
 
+        split = self.split_kernel if self.split_kernel is not None else (
+            dev.type == "cuda" and triton is not None)
+
+        def qkv(ex, x, mod, q, kv, at):
+            if split:
+                split_heads_into(ex, self._pre_qkv(ex, x, mod), q, kv, at)
+            else:
+                self._qkv(ex, x, mod, q, kv, at)
+
         Nv = xv.shape[1]
         n_ctx = Nv + xa.shape[1]
         # every layer's K/V in one buffer (layers, 2, B, h, n_ctx + reserve, hd): each expert's
@@ -172,8 +272,8 @@ class TwoStreamPrefill:
         if reserve:
             kv_all[..., n_ctx:, :].zero_()
         ks, vs, cks, cvs = [], [], [], []
-        # Tensors one stream made and the other read (the first xa, each layer's o, the side's
-        # q) stay referenced until the final join: the caching allocator reuses a freed block
+        # Tensors one stream made and the other read (the first xa, each layer's o) stay
+        # referenced until the final join: the caching allocator reuses a freed block
         # for its own stream's next tensor, which could be written while the other stream's
         # read of the old one is still pending.
         hold = [xa]
@@ -184,25 +284,28 @@ class TwoStreamPrefill:
             (ck_v, cv_v), cross_a = packed[i][0], packed[i][1:]
             ck_a, cv_a = cross_a[0] if cross_a else (None, None)
             kv = kv_all[i]
+            # both experts' queries, written in place as their keys / values are (main stream:
+            # the side writes its part before the main stream's join below reads it)
+            q = torch.empty(kv.shape[1], kv.shape[2], n_ctx, kv.shape[4], dtype=kv.dtype,
+                            device=dev)
             with on_side():
-                q_a, mods_a = self._qkv(ex_a, xa, mod_a, kv, Nv)
-            q_v, mods_v = self._qkv(ex_v, xv, mod_v, kv, 0)
+                qkv(ex_a, xa, mod_a, q, kv, Nv)
+            qkv(ex_v, xv, mod_v, q, kv, 0)
             wait(main, side)
             ks.append(kv[0])
             vs.append(kv[1])
             if after_layer is not None:
                 after_layer(i, ks[i], vs[i])
-            hold.append(q_a)
             cks.append(ck_a)
             cvs.append(cv_a)
             if i == last:  # the last layer's attention and outputs feed no K/V
                 break
-            o = self._attend(layer, q_v, q_a, kv, n_ctx, mask)
+            o = self._attend(layer, q, kv, n_ctx, mask)
             wait(side, main)
             with on_side():
-                xa = self._out(layer, ex_a, xa, o[:, :, Nv:], mods_a, ck_a, cv_a, attn_ctx_mask,
+                xa = self._out(layer, ex_a, xa, o[:, :, Nv:], mod_a, ck_a, cv_a, attn_ctx_mask,
                                ffn=ffn)
-            xv = self._out(layer, ex_v, xv, o[:, :, :Nv], mods_v, ck_v, cv_v, attn_ctx_mask,
+            xv = self._out(layer, ex_v, xv, o[:, :, :Nv], mod_v, ck_v, cv_v, attn_ctx_mask,
                            ffn=ffn)
             hold.append(o)
         wait(main, side)

@@ -183,36 +183,67 @@ def check_prefill_gemm_benchmark() -> None:
         assert err < 1e-4, f"tiles {cfg}: max |diff| {err}"
 
 
+@torch.no_grad()
+def check_prefill_split() -> None:
+    """The two-stream prefill with each expert's head split / q-k RMSNorm / K-V write as the
+    Triton kernel (its CUDA default) returns the model's prefill cache: with q/k norm, without
+    it, and at a head dim that is no power of two (masked head-dim lanes)."""
+    from uniwam_policy.prefill import TwoStreamPrefill
+
+    for over in (None, {**ONE, "qk_norm": False}, {**ONE, "head_dim": 24}):
+        cfg, m, inp, args = _setup(over)
+        with torch.no_grad():  # q/k norm weights away from one, so a dropped norm fails
+            for layer in m.layers:
+                for ex in (layer.video, layer.action):
+                    for norm in (ex.q_norm, ex.k_norm):
+                        if hasattr(norm, "weight"):
+                            norm.weight.normal_(1.0, 0.3)
+        R, packed = cfg.model.horizon, m.pack_context_kv()
+        ref = m.prefill(**args, reserve=R, ctx_kv=packed)
+        got = TwoStreamPrefill(m, compile=False, split_kernel=True)(**args, reserve=R,
+                                                                    ctx_kv=packed)
+        for name in ("k", "v"):
+            for i, (a, b) in enumerate(zip(getattr(ref, name), getattr(got, name), strict=True)):
+                err = float((a - b).abs().max())
+                assert err < 1e-5, f"{over}: {name}[{i}] max |diff| {err}"
+
+
+# The tile and option variants check one layer's kernels: the tiny preset's three layers would
+# triple their time under the interpreter and add nothing (the defaults, the Euler loop and the
+# per-layer wait still run all three)
+ONE = {"layers": 1}
+
 CASES = {
     "default": lambda: check_step(None, None, packed=True),
-    "one_split": lambda: check_step(None, Blocks(target_ctas=1, bn=32, bk=32)),
+    "one_split": lambda: check_step(ONE, Blocks(target_ctas=1, bn=32, bk=32)),
     # 24 token rows in two 16-row tiles, key blocks of 16: partial tiles everywhere
-    "row_tiles": lambda: check_step(None, Blocks(bm=16, bn=16, bk=32, bkv=16)),
+    "row_tiles": lambda: check_step(ONE, Blocks(bm=16, bn=16, bk=32, bkv=16)),
     "atomic": lambda: check_step(None, Blocks(atomic=1), repeatable=False),
     # small K pieces: every residual GEMM in several atomic splits
-    "atomic_splits": lambda: check_step(None, Blocks(atomic=1, bk=16, bn=16), repeatable=False),
+    "atomic_splits": lambda: check_step(ONE, Blocks(atomic=1, bk=16, bn=16), repeatable=False),
     # a head dim that is no power of two (as the small preset's 48): QKV tiles wider than a
     # head, cross-q tiles that do not nest with heads
     # operands loaded before the PDL wait: context key blocks (several, in blocks of 16, for
     # the self-attention; all for the cross-attention), the GEMM epilogues' bias / gate /
     # norm weights, with atomic and with deterministic split-K, and without qk norm or gate
-    "preload": lambda: check_step(None, Blocks(kv_preload=2, pre_epi=1, bk=16, bn=16, bkv=16,
+    "preload": lambda: check_step(ONE, Blocks(kv_preload=2, pre_epi=1, bk=16, bn=16, bkv=16,
                                                target_ctas=12, atomic=1), repeatable=False),
-    "preload_det": lambda: check_step(None, Blocks(kv_preload=1, pre_epi=1)),
-    "preload_plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
+    "preload_det": lambda: check_step(ONE, Blocks(kv_preload=1, pre_epi=1)),
+    "preload_plain": lambda: check_step({**ONE, "causal_actions": False, "action_cross_attn": False,
                                          "qk_norm": False}, Blocks(kv_preload=2, pre_epi=1,
                                                                    bkv=16)),
     # per-GEMM tiles: QKV row tiles of 16 (24 rows: two, one partial), cross-q / FFN-up
     # columns of 16 while the residual GEMMs keep 32
-    "gemm_tiles": lambda: check_step(None, Blocks(qkv_bm=16, wide_bn=16)),
+    "gemm_tiles": lambda: check_step(ONE, Blocks(qkv_bm=16, wide_bn=16)),
     # nothing before the PDL wait, every GEMM on the one column tile, the first defaults
-    "no_preload": lambda: check_step(None, Blocks(kv_preload=0, pre_epi=0, wide_bn=0,
+    "no_preload": lambda: check_step(ONE, Blocks(kv_preload=0, pre_epi=0, wide_bn=0,
                                                   attn_stages=2, attn_warps=4, ln_warps=4)),
-    "hd24": lambda: check_step({"head_dim": 24}, None),
-    "plain": lambda: check_step({"causal_actions": False, "action_cross_attn": False,
+    "hd24": lambda: check_step({**ONE, "head_dim": 24}, None),
+    "plain": lambda: check_step({**ONE, "causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
     "wait_layer": check_wait_layer,
     "prefill_gemm": check_prefill_gemm_benchmark,
+    "prefill_split": check_prefill_split,
     "euler": check_euler,
     "errors": check_errors,
 }
