@@ -120,16 +120,20 @@ def _step_part(model, cache, x, sig, ref, iters, spec, out, dump):
         dump()
 
 
-def _replay(memo, action, real_qkv, real_out):
-    """The prefill's phase functions with the action experts' results taken from ``memo``."""
+def _replay(p, memo, action, real_out):
+    """The prefill's phase functions with the action experts' work knocked out: their QKV
+    phase does nothing (their query / K/V slots keep stale values) and their output phase
+    returns ``memo``'s recorded result."""
+    real_qkv = p.qkv_into
 
     def qkv(ex, *a):
-        return memo["qkv", id(ex)] if id(ex) in action else real_qkv(ex, *a)
+        if id(ex) not in action:
+            real_qkv(ex, *a)
 
     def post(layer, ex, *a, **kw):
         return memo["out", id(ex)] if id(ex) in action else real_out(layer, ex, *a, **kw)
 
-    return qkv, post
+    p.qkv_into, p._out = qkv, post
 
 
 def _prefill_part(model, counts, lat, ids, tmask, state, sv, reserve, iters, out, dump, ref):
@@ -145,13 +149,7 @@ def _prefill_part(model, counts, lat, ids, tmask, state, sv, reserve, iters, out
             call = lambda p=p: p(counts, lat, ids, tmask, state, sv, reserve=reserve,  # noqa: E731
                                  ctx_kv=ctx_kv)
             if name == "video_only":
-                real_qkv, real_out, memo = p._qkv, p._out, {}
-
-                def rec_qkv(ex, *a, real=real_qkv, memo=memo):
-                    r = real(ex, *a)
-                    if id(ex) in action:
-                        memo["qkv", id(ex)] = r
-                    return r
+                real_out, memo = p._out, {}
 
                 def rec_out(layer, ex, *a, real=real_out, memo=memo, **kw):
                     r = real(layer, ex, *a, **kw)
@@ -159,11 +157,11 @@ def _prefill_part(model, counts, lat, ids, tmask, state, sv, reserve, iters, out
                         memo["out", id(ex)] = r
                     return r
 
-                p._qkv, p._out = rec_qkv, rec_out
+                p._out = rec_out
                 with torch.no_grad():
                     call()  # record the action expert's outputs once
                 torch.cuda.synchronize()
-                p._qkv, p._out = _replay(memo, action, real_qkv, real_out)
+                _replay(p, memo, action, real_out)
             med, best = bench._graph_ms(call, iters, 3)
             res[name] = {"median_ms": med, "min_ms": best}
             if name != "video_only":  # its action K/V are stale on purpose

@@ -152,7 +152,10 @@ def split_heads_into(ex, qkv: torch.Tensor, q: torch.Tensor, kv: torch.Tensor, a
     """The second half of :func:`_expert_qkv` as one Triton kernel: qkv (B, N, 3A) of expert
     ``ex`` -> its heads' q / k (RMSNorm-ed where the model has q/k norm) and v, written into
     ``q`` (B, h, Nq, hd) and ``kv`` (2, B, h, Nbuf, hd) at token positions at:at + N. Inductor
-    made four kernels of it (both norms' statistics, then k and v written separately)."""
+    made four kernels of it (both norms' statistics, then k and v written separately).
+
+    The norm is computed in fp32 and rounded once, as ``F.rms_norm`` does. Triton's CPU
+    interpreter truncates fp32 to bf16 instead of rounding, so the tests compare in fp32."""
     if triton is None:
         raise ImportError("split_heads_into needs the `triton` package")
     B, N, A3 = qkv.shape
@@ -213,6 +216,15 @@ class TwoStreamPrefill:
         self._side: dict[torch.device, torch.cuda.Stream] = {}
         self._biases: dict = {}  # (device, dtype) -> the prefill mask as an additive bias
 
+    def qkv_into(self, ex, x, mod, q, kv, at: int, split: bool) -> None:
+        """One expert's QKV phase (:func:`_expert_qkv`): its queries into ``q``, keys / values
+        into ``kv``, at token positions at:at + N; ``split``: the head split as the Triton
+        kernel (:func:`split_heads_into`)."""
+        if split:
+            split_heads_into(ex, self._pre_qkv(ex, x, mod), q, kv, at)
+        else:
+            self._qkv(ex, x, mod, q, kv, at)
+
     def _stream(self, dev: torch.device):
         """The side stream of ``dev`` (None off CUDA, where the phases run in order)."""
         if dev.type != "cuda":
@@ -257,10 +269,7 @@ class TwoStreamPrefill:
             dev.type == "cuda" and triton is not None)
 
         def qkv(ex, x, mod, q, kv, at):
-            if split:
-                split_heads_into(ex, self._pre_qkv(ex, x, mod), q, kv, at)
-            else:
-                self._qkv(ex, x, mod, q, kv, at)
+            self.qkv_into(ex, x, mod, q, kv, at, split)
 
         Nv = xv.shape[1]
         n_ctx = Nv + xa.shape[1]
