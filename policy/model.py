@@ -773,10 +773,9 @@ class UniWAM(nn.Module):
                        ctx_kv=None):
         """What the prefill's first layer reads: ctx (B, Lc, text_dim) and ctx_mask
         (B, 1, 1, Lc); xv (B, n_tok + n, Dv), V_t then the learnable video tokens; xa (B, n, Da),
-        the learnable action tokens, or None where n = 0; their adaLN bases mod_v / mod_a,
-        (B, 1, 6, D) to broadcast over the tokens (all are clean: sigma 0, one modulation, so the
-        prefill's norms and gates read one row a batch row, not one a token); and with
-        ``ctx_kv`` every layer's context K/V (:meth:`_layer_context_kv`), else None."""
+        the learnable action tokens, or None where n = 0; their adaLN bases mod_v / mod_a
+        (sigma 0: every token's row is the same); and with ``ctx_kv`` every layer's context K/V
+        (:meth:`_layer_context_kv`), else None."""
         B = lat_cur.shape[0]
         dev = lat_cur.device
         n = self.cfg.model.n_learnable
@@ -784,8 +783,8 @@ class UniWAM(nn.Module):
         packed = None if ctx_kv is None else self._layer_context_kv(ctx, ctx_kv)
         xv = torch.cat([self._embed_video(lat_cur, 0), self._learn(self.learn_video, counts)], 1)
         xa = self._learn(self.learn_action, counts) if n else None  # (B, n, Da)
-        _, mod_v = self.video_time(torch.zeros(B, 1, device=dev))
-        mod_a = self._action_time(torch.zeros(B, 1, device=dev), counts)[1] if n else None
+        _, mod_v = self.video_time(torch.zeros(B, xv.shape[1], device=dev))
+        mod_a = self._action_time(torch.zeros(B, n, device=dev), counts)[1] if n else None
         return ctx, ctx_mask, xv, xa, mod_v, mod_a, packed
 
     @torch.no_grad()

@@ -41,7 +41,11 @@ Three cuts of the prefill's small kernels (H100, new against old on one machine 
 - every prefill token is clean (sigma 0), so the adaLN bases are one row a batch row,
   broadcast, and the output phase adds its gates up where it reads them instead of the QKV
   phase materializing six modulation rows a token. This and the kernel against the first cut
-  alone, on a third machine: 7.98 -> 7.10 ms, 23.95 -> 23.17 ms.
+  alone, on a third machine: 7.98 -> 7.10 ms, 23.95 -> 23.17 ms. (Timed with the bases made
+  one row a batch row by :meth:`UniWAM.prefill_inputs`; they are now made per token as before
+  and sliced here, so that the model's own prefill keeps its numbers: a GEMM of 2 rows instead
+  of 256 rounds differently on a CPU and moved the shipped checkpoint's closed-loop score.
+  That costs one 256-row GEMM a call, untimed.)
 """
 
 from __future__ import annotations
@@ -246,6 +250,9 @@ class TwoStreamPrefill:
         dev = lat_cur.device
         ctx, ctx_mask, xv, xa, mod_v, mod_a, packed = self._inputs(
             counts, lat_cur, text_ids, text_mask, state, state_valid, ctx_kv)
+        # every prefill token is clean (sigma 0), so its adaLN base rows are all equal: one row
+        # a batch row, broadcast, and the norms / gates read 6 D values a batch row, not a token
+        mod_v, mod_a = mod_v[:, :1], mod_a[:, :1]
         mask = m._mask(("prefill",), dev)
         attn_ctx_mask = ctx_mask
         if all(layer.attn_impl == "sdpa" for layer in m.layers):  # flex takes bool masks
