@@ -275,9 +275,6 @@ class TwoStreamPrefill:
         split = self.split_kernel if self.split_kernel is not None else (
             dev.type == "cuda" and triton is not None)
 
-        def qkv(ex, x, mod, q, kv, at):
-            self.qkv_into(ex, x, mod, q, kv, at, split)
-
         Nv = xv.shape[1]
         n_ctx = Nv + xa.shape[1]
         # every layer's K/V in one buffer (layers, 2, B, h, n_ctx + reserve, hd): each expert's
@@ -305,8 +302,8 @@ class TwoStreamPrefill:
             q = torch.empty(kv.shape[1], kv.shape[2], n_ctx, kv.shape[4], dtype=kv.dtype,
                             device=dev)
             with on_side():
-                qkv(ex_a, xa, mod_a, q, kv, Nv)
-            qkv(ex_v, xv, mod_v, q, kv, 0)
+                self.qkv_into(ex_a, xa, mod_a, q, kv, Nv, split)
+            self.qkv_into(ex_v, xv, mod_v, q, kv, 0, split)
             wait(main, side)
             ks.append(kv[0])
             vs.append(kv[1])
