@@ -373,11 +373,16 @@ class MoTLayer(nn.Module):
         return torch.cat([k for k, _ in kv], 0), torch.cat([v for _, v in kv], 0)
 
     @staticmethod
+    def _mods(ex: _Expert, mod: torch.Tensor):
+        """adaLN base (B, N, 6, D) plus the expert's own -> (shift, scale) of the first norm and
+        (gate, shift, scale, gate) of the attention output and second norm, each (B, N, D)."""
+        sh1, sc1, g1, sh2, sc2, g2 = (mod + ex.modulation).unbind(2)
+        return (sh1, sc1), (g1, sh2, sc2, g2)
+
+    @staticmethod
     def _pre(ex: _Expert, x: torch.Tensor, mod: torch.Tensor):
-        m = mod + ex.modulation  # (B, N, 6, D)
-        sh1, sc1, g1, sh2, sc2, g2 = m.unbind(2)
-        h = ex.norm1(x) * (1 + sc1) + sh1
-        return h, (g1, sh2, sc2, g2)
+        (sh1, sc1), post = MoTLayer._mods(ex, mod)
+        return ex.norm1(x) * (1 + sc1) + sh1, post
 
     def _post(self, ex: _Expert, x, attn_o, mods, ck, cv, ctx_mask, ffn=None):
         """The expert's output projection, cross-attention and FFN after the joint attention;

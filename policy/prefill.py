@@ -116,7 +116,7 @@ def _expert_out(layer: MoTLayer, ex, x, attn_o, mod, ck, cv, ctx_mask, ffn=None)
     """``MoTLayer._post`` from the adaLN base ``mod`` itself: the gates and the second norm's
     modulation are added up in the kernels that read them, not materialized by the QKV phase
     for this one."""
-    return MoTLayer._post(layer, ex, x, attn_o, MoTLayer._pre(ex, x, mod)[1], ck, cv, ctx_mask,
+    return MoTLayer._post(layer, ex, x, attn_o, MoTLayer._mods(ex, mod)[1], ck, cv, ctx_mask,
                           ffn=ffn)
 
 
@@ -204,7 +204,6 @@ class TwoStreamPrefill:
                              "without them the prefill has no action expert work to overlap")
         self.model = model
         # the experts' outputs (o, cross-attention, FFN) are MoTLayer._post, taking the layer
-        # (the QKV phases' LayerNorm is dead code there: inductor drops it)
         fns = (model.prefill_inputs, _expert_qkv, _expert_pre_qkv, _joint_attention,
                _expert_out)
         if compile:
