@@ -215,6 +215,12 @@ if triton is not None:
         return tl.load(ptr + offs, mask=ok, other=0.0).to(tl.float32)
 
     @triton.jit
+    def _head_rms(x, w, eps, HD: tl.constexpr):
+        """Each row of fp32 x (R, BD; zero past HD) RMSNormed over its HD channels, times the
+        fp32 weight w (BD,)."""
+        return x / tl.sqrt(tl.sum(x * x, 1) / HD + eps)[:, None] * w[None, :]
+
+    @triton.jit
     def _gate_tile(offs_m, offs_n, mod_ptr, stride_modm, modp_ptr, M, N, G: tl.constexpr,
                    BM: tl.constexpr, BN: tl.constexpr):
         """fp32 (BM, BN) adaLN gate: column block G of the token's modulation (M, 6, N) plus
@@ -277,9 +283,7 @@ if triton is not None:
         ok = (offs_m[:, None] < M) & dd[None, :]
         if QK_NORM:
             if which < 2:
-                acc = tl.where(ok, acc, 0.0)
-                acc = acc / tl.sqrt(tl.sum(acc * acc, 1) / HD + qk_eps)[:, None]
-                acc = acc * norm_w[None, :]
+                acc = _head_rms(tl.where(ok, acc, 0.0), norm_w, qk_eps, HD)
         if which == 0:
             tl.store(q_ptr + offs_m[:, None] * stride_qm + hh * HD + d[None, :],
                      acc.to(q_ptr.dtype.element_ty), mask=ok)

@@ -62,6 +62,9 @@ except ImportError:  # the CPU paths need no Triton
 
 from .model import KVCache, MoTLayer, UniWAM, attention
 
+if triton is not None:
+    from .fused import _head_rms, _vec
+
 __all__ = ["TwoStreamPrefill", "additive_mask", "ffn_gelu_epilogue", "split_heads_into"]
 
 
@@ -138,10 +141,8 @@ if triton is not None:
         k = tl.load(src + A, mask=ok, other=0.0).to(tl.float32)
         v = tl.load(src + 2 * A, mask=ok, other=0.0)
         if QK_NORM:
-            wq = tl.load(qn_ptr + d, mask=d < HD, other=0.0).to(tl.float32)
-            wk = tl.load(kn_ptr + d, mask=d < HD, other=0.0).to(tl.float32)
-            q = q / tl.sqrt(tl.sum(q * q, 1) / HD + eps)[:, None] * wq[None, :]
-            k = k / tl.sqrt(tl.sum(k * k, 1) / HD + eps)[:, None] * wk[None, :]
+            q = _head_rms(q, _vec(qn_ptr, d, d < HD), eps, HD)
+            k = _head_rms(k, _vec(kn_ptr, d, d < HD), eps, HD)
         b = r // N
         n = at + r % N
         tl.store(q_ptr + (b * sqb + hh * sqh + n * sqn)[:, None] + d[None, :],
