@@ -284,6 +284,14 @@ class TwoStreamPrefill:
                              ex.head_dim, dtype=ex.qkv.weight.dtype, device=dev)
         if reserve:
             kv_all[..., n_ctx:, :].zero_()
+        # and every layer's joint queries (layers, B, h, n_ctx, hd), made here, before the side
+        # stream's first wait: a query buffer allocated on the main stream inside the loop
+        # could take a block the main stream had freed but whose last reads (the previous
+        # layer's outputs) were still queued, and the side stream's query writes then raced
+        # them: in the sampler's CUDA graph, paper-noax's call came out 4.0e-3 - 4.7e-3 from
+        # the fp32 call (one stream: 3.3e-4; with this buffer: 3.7e-4; H100)
+        q_all = torch.empty(len(m.layers), xv.shape[0], ex.heads, n_ctx, ex.head_dim,
+                            dtype=kv_all.dtype, device=dev)
         ks, vs, cks, cvs = [], [], [], []
         # Tensors one stream made and the other read (the first xa, each layer's o) stay
         # referenced until the final join: the caching allocator reuses a freed block
@@ -296,11 +304,7 @@ class TwoStreamPrefill:
             ex_v, ex_a = layer.video, layer.action
             (ck_v, cv_v), cross_a = packed[i][0], packed[i][1:]
             ck_a, cv_a = cross_a[0] if cross_a else (None, None)
-            kv = kv_all[i]
-            # both experts' queries, written in place as their keys / values are (main stream:
-            # the side writes its part before the main stream's join below reads it)
-            q = torch.empty(kv.shape[1], kv.shape[2], n_ctx, kv.shape[4], dtype=kv.dtype,
-                            device=dev)
+            kv, q = kv_all[i], q_all[i]  # both experts write theirs in place
             with on_side():
                 self.qkv_into(ex_a, xa, mod_a, q, kv, Nv, split)
             self.qkv_into(ex_v, xv, mod_v, q, kv, 0, split)
