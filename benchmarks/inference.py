@@ -228,11 +228,32 @@ def latency_setup(preset, dev, dtype, layers: int | None = None):
     return cfg, model, tok, counts, frame, ids.to(dev), tmask.to(dev), state, sv, noise
 
 
+def _fp32_reference(model, tok, steps, counts, frame, ids, tmask, state, sv, noise) -> dict:
+    """The eager sampler's call on an fp32 copy of ``model`` / ``tok`` (the same weights, cast
+    up) with the inputs cast up: what the low-precision calls approximate."""
+    import copy
+
+    with torch.no_grad():
+        m32, t32 = copy.deepcopy(model).float(), copy.deepcopy(tok).float()
+        out = ActionSampler(m32, t32, steps, "eager")(counts, frame.float(), ids, tmask,
+                                                      state.float(), sv, noise)
+    del m32, t32
+    if frame.is_cuda:
+        torch.cuda.empty_cache()
+    return {s: v.float() for s, v in out.items()}
+
+
+def _max_diff(out, ref) -> float:
+    return max(float((out[s].float() - ref[s].float()).abs().max()) for s in out)
+
+
 def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadline=None,
-                  eager_iters=None, on_mode=None, pdl=None):
+                  eager_iters=None, on_mode=None, pdl=None, fp32_ref=False):
     """``on_mode(res)`` is called after every mode with the partial result (to save it);
     ``pdl`` is the samplers' programmatic-dependent-launch setting (None: their default).
-    Every CUDA-graph mode also gets its ``phases`` (prefill alone, one step alone)."""
+    Every CUDA-graph mode also gets its ``phases`` (prefill alone, one step alone).
+    ``fp32_ref``: every mode's and the eager call's largest difference to the eager sampler
+    on an fp32 copy of the model too (which of two low-precision calls is nearer the truth)."""
     cfg, model, tok, counts, frame, ids, tmask, state, sv, noise = latency_setup(preset, dev,
                                                                                 dtype)
     B, Hz = frame.shape[0], cfg.model.horizon
@@ -258,6 +279,10 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
         res["profile_top_kernels_one_call"] = _profile(
             lambda: eager(counts, frame, ids, tmask, state, sv, noise))
     ref = eager(counts, frame, ids, tmask, state, sv, noise)
+    ref32 = None
+    if fp32_ref and dtype != torch.float32:
+        ref32 = _fp32_reference(model, tok, steps, counts, frame, ids, tmask, state, sv, noise)
+        res["eager_max_abs_diff_vs_fp32"] = _max_diff(ref, ref32)
     best_mode, best_ms, samplers = None, float("inf"), {}
     for mode in modes:
         if deadline is not None and time.time() > deadline:
@@ -272,10 +297,11 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
             n_it = eager_iters if (mode == "eager" and eager_iters) else iters
             med, best = _median_ms(lambda smp=smp: smp(counts, frame, ids, tmask, state, sv, noise), dev,
                                    n_it, warmup)
-            diff = max(float((out[s].float() - ref[s].float()).abs().max()) for s in out)
             res["modes"][mode] = {"median_ms": med, "min_ms": best, "setup_s": setup_s,
-                                  "iters": n_it, "max_abs_diff_vs_eager": diff, "pdl": smp.pdl,
-                                  "attn_impl": smp.attn_impl}
+                                  "iters": n_it, "max_abs_diff_vs_eager": _max_diff(out, ref),
+                                  "pdl": smp.pdl, "attn_impl": smp.attn_impl}
+            if ref32 is not None:
+                res["modes"][mode]["max_abs_diff_vs_fp32"] = _max_diff(out, ref32)
             samplers[mode] = smp
             if "cudagraph" in mode and dev.type == "cuda":
                 try:  # where the call spends its time; a failure here keeps the mode's timing
@@ -395,6 +421,9 @@ def main(argv=None):
     p.add_argument("--pdl", choices=("auto", "on", "off"), default="auto",
                    help="programmatic dependent launch in the compiled CUDA-graph modes (auto: "
                         "the sampler's default, on for compute capability >= 9.0)")
+    p.add_argument("--fp32-ref", action="store_true",
+                   help="also compare every call with the eager sampler on an fp32 copy of the "
+                        "model (GPU: needs the model's memory twice over again)")
     a = p.parse_args(argv)
     inductor = set_inductor_config(a.inductor)
     pdl = {"auto": None, "on": True, "off": False}[a.pdl]
@@ -445,7 +474,8 @@ def main(argv=None):
             dump()
 
         res, model, cfg = bench_latency(pr, dev, dtype, pm.split("/") if pm else modes, a.iters,
-                                        a.warmup, a.profile, deadline, a.eager_iters, partial, pdl)
+                                        a.warmup, a.profile, deadline, a.eager_iters, partial, pdl,
+                                        a.fp32_ref)
         out["latency"] = done
         if peaks:
             res["floor"] = _floor(model, cfg, res["rows"], res["euler_steps"],
