@@ -83,6 +83,40 @@ def _inductor_case(x, weights, bias, ref, per_call) -> dict:
     return item
 
 
+def _cublas_variants(x, w0, bias, ref, per_call) -> dict:
+    """The same product through other cuBLAS problem shapes, which its heuristics tile
+    differently -> {variant: {us, min_us, max_abs_diff}}: rows padded to a multiple of 128 or
+    64, the transposed problem (out^T = W x^T, the weight's rows as the GEMM's M), and the rows
+    in two halves."""
+    M, K = x.shape
+    N = bias.shape[0]
+    pads = {p: torch.zeros(-(-M // p) * p, K, device=x.device, dtype=x.dtype) for p in (64, 128)}
+    for xp in pads.values():
+        xp[:M] = x
+    out_t = torch.empty(N, M, device=x.device, dtype=x.dtype)
+    h = M // 2
+    out = torch.empty(M, N, device=x.device, dtype=x.dtype)
+    cases = {
+        "rows_pad64": lambda w: torch.addmm(bias, pads[64], w.t()),
+        "rows_pad128": lambda w: torch.addmm(bias, pads[128], w.t()),
+        "transposed": lambda w: torch.addmm(bias[:, None], w, x.t(), out=out_t),
+        "halves": lambda w: (torch.addmm(bias, x[:h], w.t(), out=out[:h]),
+                             torch.addmm(bias, x[h:], w.t(), out=out[h:])),
+    }
+    check = {"rows_pad64": lambda y: y[:M], "rows_pad128": lambda y: y[:M],
+             "transposed": lambda y: y.t(), "halves": lambda y: out}
+    res = {}
+    for name, fn in cases.items():
+        try:
+            y = check[name](fn(w0))
+            diff = float((y.float() - ref.float()).abs().max())
+            us, min_us = per_call(fn)
+            res[name] = {"us": round(us, 2), "min_us": round(min_us, 2), "max_abs_diff": diff}
+        except Exception as e:  # report, don't hide
+            res[name] = {"error": f"{type(e).__name__}: {str(e)[:200]}"}
+    return res
+
+
 def _shape_case(shape, a, dev, g, l2, pdl, name, deadline) -> dict:
     """cuBLAS and every Triton configuration on one weight shape -> its result row."""
     M = a.rows
@@ -108,6 +142,9 @@ def _shape_case(shape, a, dev, g, l2, pdl, name, deadline) -> dict:
            "flops_at_989_tflops_us": 2 * M * N * K / 989e12 * 1e6}
     row["cublas_us"], row["cublas_min_us"] = per_call(
         lambda w: torch.addmm(bias, x, w.t(), out=out))
+    if a.cublas_variants:
+        row["cublas_variants"] = _cublas_variants(x, weights[0], bias, ref, per_call)
+        print(f"  cuBLAS variants: {row['cublas_variants']}", flush=True)
     if a.inductor:
         row["inductor"] = _inductor_case(x, weights, bias, ref, per_call)
         print(f"  inductor max-autotune: {row['inductor']}", flush=True)
@@ -148,6 +185,8 @@ def main(argv=None) -> int:
     p.add_argument("--inductor", action="store_true",
                    help="also time F.linear under inductor's GEMM autotuning (persistent TMA)")
     p.add_argument("--no-triton", action="store_true", help="skip the fused kernel's tiles")
+    p.add_argument("--cublas-variants", action="store_true",
+                   help="also time cuBLAS on padded, transposed and halved problem shapes")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if not torch.cuda.is_available():
