@@ -75,7 +75,7 @@ try:
 except ImportError:  # the sampler's other modes need no Triton
     triton = None
 
-__all__ = ["Blocks", "FusedActionStep"]
+__all__ = ["Blocks", "FusedActionStep", "narrow_linear"]
 
 
 @dataclass(frozen=True)
@@ -133,6 +133,16 @@ class Blocks:
         if (self.target_ctas < 1 or self.num_warps < 1 or self.num_stages < 1
                 or self.attn_stages < 1 or self.attn_warps < 1 or self.ln_warps < 1):
             raise ValueError(f"Blocks counts must be >= 1, got {self}")
+
+
+def narrow_linear(lin: torch.nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    """``lin(x)`` as an fp32 multiply-sum over the input features, rounded to the weight's
+    dtype: for the action encoders and heads, whose 9 or 26 inputs / outputs (not a multiple of
+    8) make cuBLAS take unaligned kernels (4-10 us each on an H100, five a step), while under
+    inductor this is one small kernel fused with the work around it. Eager, it makes the
+    (..., N, K) product in fp32: for small N x K only."""
+    y = (x.to(torch.float32).unsqueeze(-2) * lin.weight.to(torch.float32)).sum(-1)
+    return (y + lin.bias.to(torch.float32)).to(lin.weight.dtype)
 
 
 def _pow2(n: int, lo: int = 16) -> int:
@@ -490,7 +500,7 @@ class FusedActionStep:
         channel), emb_a (B, Na, D) time embedding, kmask (B, Lc) int8 cross-attention key mask
         (None without cross-attention), M = B x Na action token rows."""
         model = self.model
-        xa = model._encode_actions(actions, counts)  # (B, Na, D)
+        xa = model._encode_actions(actions, counts, linear=narrow_linear)  # (B, Na, D)
         B, Na, D = xa.shape
         emb_a, mod_a = model._action_time(model._tok_sigma(act_sigma), counts)  # (B, Na, 6, D)
         mod = mod_a.reshape(B * Na, 6 * D).contiguous()
@@ -501,7 +511,8 @@ class FusedActionStep:
     def _step_outputs(self, x, emb_a, counts):
         """x (M, D) fp32 after the last layer -> {stream: velocity (B_s, H, dim_s)}."""
         B, Na, D = emb_a.shape
-        return self.model._decode_actions(x.view(B, Na, D).to(emb_a.dtype), emb_a, counts)
+        return self.model._decode_actions(x.view(B, Na, D).to(emb_a.dtype), emb_a, counts,
+                                          linear=narrow_linear)
 
     # --- launch shapes ----------------------------------------------------------------------
     def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool,

@@ -145,6 +145,10 @@ def action_layout(cfg) -> ActionLayout:
     )
 
 
+def _call(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    return module(x)
+
+
 def pack_order() -> tuple[str, str]:
     """Row order of a packed batch (report eq. batch-packing: manipulation rows first)."""
     return ("manip", "nav")
@@ -595,28 +599,33 @@ class UniWAM(nn.Module):
         parts = [self.action_time[s](sigma[sl]) for s, sl in self._row_groups(counts)]
         return torch.cat([e for e, _ in parts], 0), torch.cat([m for _, m in parts], 0)
 
-    def _encode_actions(self, actions: dict[str, torch.Tensor], counts) -> torch.Tensor:
-        """{stream: (B_s, H, row_dim_s)} -> (B, Na, Da) action tokens (Na = H, or 2H concat)."""
+    def _encode_actions(self, actions: dict[str, torch.Tensor], counts,
+                        linear=None) -> torch.Tensor:
+        """{stream: (B_s, H, row_dim_s)} -> (B, Na, Da) action tokens (Na = H, or 2H concat).
+        ``linear(module, x)``, if given, stands in for ``module(x)`` on the encoders."""
         enc = self.action_enc
+        lin = linear or _call
         dt = next(iter(enc.values())).weight.dtype
         if self.arch == "mixed":
-            rows = [enc[s](actions[s].to(dt)) for s in pack_order() if counts.get(s, 0)]
+            rows = [lin(enc[s], actions[s].to(dt)) for s in pack_order() if counts.get(s, 0)]
             return torch.cat(rows, 0) + self.action_pos[: rows[0].shape[1]]  # (B, H, Da)
         rows = []
         for s, _ in self._row_groups(counts):
             x = actions[s].to(dt)
             H = x.shape[1]
             if self.arch == "unified":
-                rows.append(enc["unified"](x) + self.action_pos[:H])
+                rows.append(lin(enc["unified"], x) + self.action_pos[:H])
             elif self.arch == "separate":
-                rows.append(enc[s](x) + self.action_pos[s][:H])
+                rows.append(lin(enc[s], x) + self.action_pos[s][:H])
             else:  # concat: [nav a_1..a_H | manip a_1..a_H], both at their step's position
                 o = self.layout.dim("nav")
-                rows.append(torch.cat([enc["nav"](x[..., :o]) + self.action_pos[:H],
-                                       enc["manip"](x[..., o:]) + self.action_pos[:H]], 1))
+                rows.append(torch.cat([lin(enc["nav"], x[..., :o]) + self.action_pos[:H],
+                                       lin(enc["manip"], x[..., o:]) + self.action_pos[:H]], 1))
         return torch.cat(rows, 0)
 
-    def _decode_actions(self, xa: torch.Tensor, emb: torch.Tensor, counts) -> dict:
+    def _decode_actions(self, xa: torch.Tensor, emb: torch.Tensor, counts, linear=None) -> dict:
+        """``linear(module, x)``, if given, stands in for ``module(x)`` on the heads."""
+        lin = linear or _call
         if self.arch == "separate":
             hs = []
             for s, sl in self._row_groups(counts):
@@ -627,15 +636,16 @@ class UniWAM(nn.Module):
             sh, sc = (self.action_out_mod[None, None] + emb[:, :, None]).unbind(2)
             h = self.action_out_norm(xa) * (1 + sc) + sh  # (B, Na, Da)
         out = {}
+        head = self.action_head
         for s, sl in self._row_groups(counts):
             if self.arch == "unified":
-                out[s] = self.action_head["unified"](h[sl])  # (B_s, H, row_dim)
+                out[s] = lin(head["unified"], h[sl])  # (B_s, H, row_dim)
             elif self.arch == "concat":
                 H = h.shape[1] // 2
-                out[s] = torch.cat([self.action_head["nav"](h[sl, :H]),
-                                    self.action_head["manip"](h[sl, H:])], -1)
+                out[s] = torch.cat([lin(head["nav"], h[sl, :H]), lin(head["manip"], h[sl, H:])],
+                                   -1)
             else:
-                out[s] = self.action_head[s](h[sl])  # (B_s, H, dim_s)
+                out[s] = lin(head[s], h[sl])  # (B_s, H, dim_s)
         return out
 
     def _mask(self, key: tuple, dev: torch.device) -> torch.Tensor:

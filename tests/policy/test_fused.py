@@ -93,3 +93,23 @@ def test_refuses_weights_the_kernels_would_misread():
     w.data = w.data.t().contiguous().t()  # same values, column-major storage
     with pytest.raises(ValueError, match=r"contiguous.*1\.action\.ffn\.0\.weight"):
         FusedActionStep(m)
+
+
+def test_narrow_linear_is_the_linear_in_fp32():
+    """The fused step's encoders / heads as a multiply-sum: the Linear's output, in both of
+    their shapes (few inputs, few outputs), exactly rounded like a fp32-accumulated GEMM in
+    bf16 (a wrong axis or a dropped bias is off by far more)."""
+    import torch
+    from uniwam_policy.fused import narrow_linear
+
+    torch.manual_seed(0)
+    for n_in, n_out in ((26, 64), (64, 9)):
+        lin = torch.nn.Linear(n_in, n_out)
+        torch.nn.init.normal_(lin.bias)
+        x = torch.randn(2, 5, n_in)
+        torch.testing.assert_close(narrow_linear(lin, x), lin(x), atol=1e-5, rtol=1e-5)
+        lin16, x16 = lin.to(torch.bfloat16), x.to(torch.bfloat16)
+        ref = (x16.float() @ lin16.weight.float().t() + lin16.bias.float()).to(torch.bfloat16)
+        got = narrow_linear(lin16, x16)
+        assert got.dtype == torch.bfloat16 and got.shape == (2, 5, n_out)
+        torch.testing.assert_close(got.float(), ref.float(), atol=0, rtol=2 ** -7)
