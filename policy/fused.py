@@ -489,24 +489,41 @@ class FusedActionStep:
         self._plans: dict = {}
         # the step's input (action encoders, time MLP and modulation) and output (norm, heads)
         # work is some 40 small eager kernels; compiled, inductor fuses them into a few
+        self._time = self._step_time
         self._inputs, self._outputs = self._step_inputs, self._step_outputs
         if compile_io:
             opts = {"triton.enable_pdl": True} if self.pdl else None
+            self._time = torch.compile(self._step_time, dynamic=False, options=opts)
             self._inputs = torch.compile(self._step_inputs, dynamic=False, options=opts)
             self._outputs = torch.compile(self._step_outputs, dynamic=False, options=opts)
 
-    def _step_inputs(self, actions, act_sigma, counts, ctx_mask, cross: bool):
-        """-> x (M, D) fp32 residual stream, mod (M, 6 D) adaLN bases (columns c * D +
-        channel), emb_a (B, Na, D) time embedding, kmask (B, Lc) int8 cross-attention key mask
-        (None without cross-attention), M = B x Na action token rows."""
+    def _step_time(self, act_sigma, counts):
+        """act_sigma (R, H) -> emb_a (R, Na, D) time embedding, mod (R x Na, 6 D) adaLN bases
+        (columns c * D + channel). Arch "mixed": one time MLP for every row, whatever its
+        stream, so R may hold several steps' rows."""
         model = self.model
-        xa = model._encode_actions(actions, counts, linear=narrow_linear)  # (B, Na, D)
+        emb_a, mod_a = model._action_time(model._tok_sigma(act_sigma), counts)  # (R, Na, 6, D)
+        R, Na, D = emb_a.shape
+        return emb_a, mod_a.reshape(R * Na, 6 * D).contiguous()
+
+    def time_terms(self, sigmas: torch.Tensor, counts) -> list[tuple]:
+        """Every Euler step's time terms in one pass over the time MLP's weights (not one a
+        step): sigmas (S, B, H), step s's action sigma -> S pairs (emb_a, mod), each what
+        ``__call__(..., time=)`` takes for that step."""
+        S, B = sigmas.shape[:2]
+        emb, mod = self._time(sigmas.reshape(S * B, -1), counts)
+        emb = emb.view(S, B, *emb.shape[1:])
+        mod = mod.view(S, -1, mod.shape[-1])
+        return [(emb[i], mod[i]) for i in range(S)]
+
+    def _step_inputs(self, actions, counts, ctx_mask, cross: bool):
+        """-> x (M, D) fp32 residual stream and kmask (B, Lc) int8 cross-attention key mask
+        (None without cross-attention), M = B x Na action token rows."""
+        xa = self.model._encode_actions(actions, counts, linear=narrow_linear)  # (B, Na, D)
         B, Na, D = xa.shape
-        emb_a, mod_a = model._action_time(model._tok_sigma(act_sigma), counts)  # (B, Na, 6, D)
-        mod = mod_a.reshape(B * Na, 6 * D).contiguous()
         x = xa.reshape(B * Na, D).to(torch.float32, copy=True)
         kmask = ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
-        return x, mod, emb_a, kmask
+        return x, kmask
 
     def _step_outputs(self, x, emb_a, counts):
         """x (M, D) fp32 after the last layer -> {stream: velocity (B_s, H, dim_s)}."""
@@ -625,21 +642,26 @@ class FusedActionStep:
     # --- the step ------------------------------------------------------------------------------
     @torch.no_grad()
     def __call__(self, cache, actions: dict[str, torch.Tensor], act_sigma: torch.Tensor,
-                 wait_layer=None):
+                 wait_layer=None, time: tuple | None = None):
         """``wait_layer(i)``, if given, is called before the step reads layer i's self-attention
         K/V, so it can wait for a prefill still running on another stream; ``wait_layer(0)``
-        comes before anything else is read, and must also make ready the context mask and
-        every layer's cross-attention K/V (the packed context GEMM, before the prefill's
-        layers, makes them all at once)."""
+        comes before anything else of the cache is read, and must also make ready the context
+        mask and every layer's cross-attention K/V (the packed context GEMM, before the
+        prefill's layers, makes them all at once). ``time``: this step's entry of
+        :meth:`time_terms` (made from ``act_sigma``), else they are made here."""
         if cache.n_ctx is None:
             raise ValueError("FusedActionStep needs a static-KV cache: prefill(..., reserve=Na)")
         model = self.model
         counts = cache.counts
+        # the time terms read no cache: ahead of the wait, they overlap a prefill still running
+        emb_a, mod = time if time is not None else self._time(act_sigma, counts)
         if wait_layer is not None:
             wait_layer(0)
-        x, mod, emb_a, kmask = self._inputs(actions, act_sigma, counts, cache.ctx_mask,
-                                            cache.ck[0] is not None)
+        x, kmask = self._inputs(actions, counts, cache.ctx_mask, cache.ck[0] is not None)
         B, Na, D = emb_a.shape
+        if B * Na != x.shape[0] or mod.shape != (x.shape[0], 6 * D):
+            raise ValueError(f"time terms for {B} x {Na} token rows, this step has "
+                             f"{x.shape[0]}")
         M, n_ctx = B * Na, cache.n_ctx
         if cache.k[0].shape[2] != n_ctx + Na:
             raise ValueError(f"static KV cache has {cache.k[0].shape[2] - n_ctx} action slots, "

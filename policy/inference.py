@@ -228,11 +228,22 @@ class ActionSampler:
             self._tables[key] = (sigma.to(dev), dt.to(dev))
         return self._tables[key]
 
-    def _prefill_beside_first_step(self, args, reserve: int, x, a_sig):
+    def _step_times(self, sigma, counts) -> list:
+        """Each Euler step's keyword arguments for ``self._step``: the fused step's time terms
+        of all steps in one pass (``FusedActionStep.time_terms``), else none."""
+        batched = getattr(self._step, "time_terms", None)
+        if batched is None:
+            return [{} for _ in range(self.steps)]
+        return [{"time": t} for t in batched(sigma, counts)]
+
+    def _prefill_beside_first_step(self, args, reserve: int, x, sigma):
         """The prefill on this stream (and its side stream), and the first Euler step on a
         third stream, each of its layers waiting only for that layer's K/V: the step's small
         latency-bound kernels fill the SMs the prefill's GEMMs leave idle instead of all
-        following the prefill. -> (cache, {stream: velocity of step 0})."""
+        following the prefill. sigma (steps, B, H). -> (cache, {stream: velocity of step 0},
+        each step's keyword arguments (:meth:`_step_times`, made on the third stream, ahead of
+        the prefill's first layer))."""
+        a_sig = sigma[0]
         dev = a_sig.device
         main = torch.cuda.current_stream(dev)
         if dev not in self._first_streams:
@@ -244,13 +255,15 @@ class ActionSampler:
         cache = self._prefill(*args, reserve=reserve, ctx_kv=self._ctx_kv,
                               after_layer=lambda i, k, v: done[i].record(main))
         with torch.cuda.stream(first):
-            v = self._step(cache, x, a_sig, wait_layer=lambda i: first.wait_event(done[i]))
+            step_kw = self._step_times(sigma, args[0])
+            v = self._step(cache, x, a_sig, wait_layer=lambda i: first.wait_event(done[i]),
+                           **step_kw[0])
         main.wait_stream(first)
         # Allocator safety without record_stream: x and a_sig (made on this stream) stay
         # referenced until after the join; the step's outputs, made on ``first``, are read here
         # after the join, and ``first`` allocates again only in the next call, after its
-        # wait_stream(main) above has ordered it behind every such read.
-        return cache, v
+        # wait_stream(main) above has ordered it behind every such read (so do the time terms).
+        return cache, v, step_kw
 
     def kv_reserve(self, H: int) -> int:
         """Action slots the prefill reserves in each layer's K/V for horizon H (0: no static KV)."""
@@ -279,10 +292,11 @@ class ActionSampler:
         sigma, dt = self._sigma_tables(B, Hz, P, lat.device)
         v_first = None
         if self.use_cache and self.overlap_first_step:
-            cache, v_first = self._prefill_beside_first_step(args, self.kv_reserve(Hz), x,
-                                                             sigma[0])
+            cache, v_first, step_kw = self._prefill_beside_first_step(
+                args, self.kv_reserve(Hz), x, sigma)
         elif self.use_cache:
             cache = self.prefill(*args, reserve=self.kv_reserve(Hz))
+            step_kw = self._step_times(sigma, counts)
         # Joint layouts ("unified", "concat"): a row whose other stream is not run in this call is
         # an unpaired row, which training gave a zero placeholder there, noised (sigma * eps) and
         # unsupervised. Those dims follow that placeholder's path instead of the model's
@@ -295,7 +309,7 @@ class ActionSampler:
             if i == 0 and v_first is not None:
                 v = v_first
             elif self.use_cache:
-                v = self._step(cache, x, a_sig)
+                v = self._step(cache, x, a_sig, **step_kw[i])
             else:
                 v = model(counts, lat, x, a_sig, text_ids, text_mask, state, state_valid)[1]
             x = self._update(x, v, dt[i])

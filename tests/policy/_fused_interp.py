@@ -134,6 +134,34 @@ def check_euler() -> None:
 
 
 @torch.no_grad()
+def check_time_terms() -> None:
+    """Steps given their time terms from one batched pass (``time_terms``, as the sampler
+    runs them) equal steps that make their own, step by step, with a committed prefix (sigma
+    0) in each; and a step refuses terms made for another row count."""
+    cfg, m, inp, args = _setup(ONE)
+    H = cfg.model.horizon
+    cache = m.prefill(**args, reserve=H)
+    step = FusedActionStep(m, compile_io=True)
+    B = sum(COUNTS.values())
+    sigmas = torch.tensor([0.9, 0.5, 0.2])[:, None, None].expand(3, B, H).clone()
+    sigmas[:, :, :2] = 0.0
+    terms = step.time_terms(sigmas, cache.counts)
+    for i in range(3):
+        x = {s: torch.randn_like(v) for s, v in inp["actions"].items()}
+        a = step(cache, x, sigmas[i])
+        b = step(cache, x, sigmas[i], time=terms[i])
+        for s in a:
+            err = float((a[s] - b[s]).abs().max())
+            assert err < 1e-5, f"step {i} {s}: batched time terms max |diff| {err}"
+    try:
+        step(cache, x, sigmas[0], time=step.time_terms(sigmas[:, :1], cache.counts)[0])
+    except ValueError as e:
+        assert "time terms" in str(e), e
+    else:
+        raise AssertionError("time terms of another row count were accepted")
+
+
+@torch.no_grad()
 def check_errors() -> None:
     cfg, m, inp, args = _setup()
     cache = m.prefill(**args)  # no action slots reserved
@@ -245,6 +273,7 @@ CASES = {
     "prefill_gemm": check_prefill_gemm_benchmark,
     "prefill_split": check_prefill_split,
     "euler": check_euler,
+    "time_terms": check_time_terms,
     "errors": check_errors,
 }
 
