@@ -52,8 +52,9 @@ into the attention kernel (1.63-1.74 ms; code at c7e4a1f).
 The step's input / output work around the layers (action encoders, time MLP, output norm and
 heads) runs compiled. The encoders and heads, 9 or 26 features wide, are fp32 multiply-sums
 (``narrow_linear``: cuBLAS took unaligned kernels for them), and the sampler makes every step's
-time terms in one pass (``time_terms``): 1.596 -> 1.570 ms a step, 23.17 -> 22.64 ms a call
-(H100, ``benchmarks/results/step_gemm_race_2026-12-22.json`` runs 8-9).
+time terms in one pass (``time_terms``): a step 1.596 -> 1.570 ms, a call 23.17 -> 22.90 ms and
+then 22.88 -> 22.64 ms (H100, each pair on one machine; ``benchmarks/results/
+step_gemm_race_2026-12-22.json`` runs 8-9).
 
 A first version fused each LayerNorm into the next GEMM's prologue (8 kernels a layer). It was
 slower (3.3 ms a step): every GEMM program re-read the fp32 rows and both modulation rows of
