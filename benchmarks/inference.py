@@ -141,6 +141,17 @@ def _graph_ms(fn, iters, warmup):
     return _median_ms(g.replay, torch.device("cuda"), iters, warmup)
 
 
+def cycled_graph_us(fn, items, reps: int, iters: int) -> tuple[float, float]:
+    """Median / min us per call of one CUDA graph of ``reps`` calls ``fn(items[r % n])``: the
+    items (say, copies of a weight that together exceed the L2) cycle, so each call reads its
+    operand from HBM as inside a model."""
+    def seq():
+        for r in range(reps):
+            fn(items[r % len(items)])
+    med, best = _graph_ms(seq, iters, 3)
+    return med * 1e3 / reps, best * 1e3 / reps
+
+
 def _phases(smp, counts, frame, ids, tmask, state, sv, noise, iters, warmup):
     """Graph-replay ms of a sampler's prefill alone and of one cached action step alone."""
     with torch.no_grad():

@@ -130,11 +130,7 @@ def _shape_case(shape, a, dev, g, l2, pdl, name, deadline) -> dict:
     ref = F.linear(x, weights[0], bias)
 
     def per_call(fn):
-        def seq():
-            for r in range(a.reps):
-                fn(weights[r % copies])
-        med, best = bench._graph_ms(seq, a.iters, 3)
-        return med * 1e3 / a.reps, best * 1e3 / a.reps
+        return bench.cycled_graph_us(fn, weights, a.reps, a.iters)
 
     peak_bytes = bench.PEAKS["H200" if "H200" in name else "H100"][1]
     row = {"N": N, "K": K, "weight_copies": copies,

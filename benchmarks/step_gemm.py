@@ -72,11 +72,7 @@ def _shape_case(step, plan, ws, key, N, K, kind, a, dev, g, l2, sms, peak_bytes)
     modp = torch.randn(6, N, device=dev, dtype=torch.bfloat16, generator=g)
 
     def per_launch(fn):
-        def seq():
-            for r in range(a.reps):
-                fn(lins[r % copies])
-        med, best = bench._graph_ms(seq, a.iters, 3)
-        return med * 1e3 / a.reps, best * 1e3 / a.reps
+        return bench.cycled_graph_us(fn, lins, a.reps, a.iters)
 
     if kind == "qkv":
         Na = 32
