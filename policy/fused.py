@@ -145,7 +145,7 @@ class Blocks:
 def narrow_linear(lin: torch.nn.Linear, x: torch.Tensor) -> torch.Tensor:
     """``lin(x)`` as an fp32 multiply-sum over the input features, rounded to the weight's
     dtype: for the action encoders and heads, whose 9 or 26 inputs / outputs (not a multiple of
-    8) make cuBLAS take unaligned kernels (4-10 us each on an H100, five a step), while under
+    8) make cuBLAS take unaligned kernels (4-10 us each on an H100, four a step), while under
     inductor this is one small kernel fused with the work around it. Eager, it makes the
     (..., N, K) product in fp32: for small N x K only."""
     y = (x.to(torch.float32).unsqueeze(-2) * lin.weight.to(torch.float32)).sum(-1)
