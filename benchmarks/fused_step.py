@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     def timed(step):
         with torch.no_grad():
             got = step(cache, x, sig)
-            diff = max(float((got[s].float() - ref[s].float()).abs().max()) for s in ref)
+            diff = bench.max_abs_diff(got, ref)
             return bench._graph_ms(lambda: step(cache, x, sig), a.iters, 5), diff
 
     for spec, bl, pdl, io in zip(specs, blocks, pdls, ios, strict=True):

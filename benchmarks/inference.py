@@ -254,7 +254,8 @@ def _fp32_reference(model, tok, steps, counts, frame, ids, tmask, state, sv, noi
     return {s: v.float() for s, v in out.items()}
 
 
-def _max_diff(out, ref) -> float:
+def max_abs_diff(out: dict, ref: dict) -> float:
+    """Largest |out - ref| over the streams of two {stream: tensor} results."""
     return max(float((out[s].float() - ref[s].float()).abs().max()) for s in out)
 
 
@@ -293,7 +294,7 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
     ref32 = None
     if fp32_ref and dtype != torch.float32:
         ref32 = _fp32_reference(model, tok, steps, counts, frame, ids, tmask, state, sv, noise)
-        res["eager_max_abs_diff_vs_fp32"] = _max_diff(ref, ref32)
+        res["eager_max_abs_diff_vs_fp32"] = max_abs_diff(ref, ref32)
     best_mode, best_ms, samplers = None, float("inf"), {}
     for mode in modes:
         if deadline is not None and time.time() > deadline:
@@ -309,10 +310,10 @@ def bench_latency(preset, dev, dtype, modes, iters, warmup, profile=False, deadl
             med, best = _median_ms(lambda smp=smp: smp(counts, frame, ids, tmask, state, sv, noise), dev,
                                    n_it, warmup)
             res["modes"][mode] = {"median_ms": med, "min_ms": best, "setup_s": setup_s,
-                                  "iters": n_it, "max_abs_diff_vs_eager": _max_diff(out, ref),
+                                  "iters": n_it, "max_abs_diff_vs_eager": max_abs_diff(out, ref),
                                   "pdl": smp.pdl, "attn_impl": smp.attn_impl}
             if ref32 is not None:
-                res["modes"][mode]["max_abs_diff_vs_fp32"] = _max_diff(out, ref32)
+                res["modes"][mode]["max_abs_diff_vs_fp32"] = max_abs_diff(out, ref32)
             samplers[mode] = smp
             if "cudagraph" in mode and dev.type == "cuda":
                 try:  # where the call spends its time; a failure here keeps the mode's timing

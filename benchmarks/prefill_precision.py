@@ -61,7 +61,7 @@ def main(argv=None) -> int:
         torch.cuda.empty_cache()
     packed = model.pack_context_kv()
     paths = {
-        "eager model.prefill": lambda: model.prefill(*args, reserve=R, ctx_kv=packed),
+        "eager model.prefill": model.prefill,  # the same signature as TwoStreamPrefill
         "two-stream, compiled, split kernel (the sampler's)": TwoStreamPrefill(model),
         "two-stream, compiled, no split kernel": TwoStreamPrefill(model, split_kernel=False),
         "two-stream, eager, split kernel": TwoStreamPrefill(model, compile=False,
@@ -69,15 +69,13 @@ def main(argv=None) -> int:
         "two-stream, eager, no split kernel": TwoStreamPrefill(model, compile=False,
                                                                split_kernel=False),
     }
-    res = {"device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu", "torch": torch.__version__,
+    res = {"device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
+           "torch": torch.__version__,
            "preset": a.preset, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "what": "per layer, max |K - K_fp32| and |V - V_fp32| over the context slots",
            "paths": {}}
     for name, fn in paths.items():
-        run = fn if name.startswith("eager") else (
-            lambda fn=fn: fn(*args, reserve=R, ctx_kv=packed))
-        c1 = run()
-        c2 = run()
+        c1, c2 = (fn(*args, reserve=R, ctx_kv=packed) for _ in range(2))
         same = all(torch.equal(x, y) for x, y in zip(c1.k + c1.v, c2.k + c2.v, strict=True))
         d = _diffs(c1, ref)
         row = {"repeats_bitwise": same, "max_k": max(d["k"]), "max_v": max(d["v"]), **d}

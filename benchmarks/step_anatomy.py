@@ -109,8 +109,7 @@ def _step_part(model, cache, x, sig, ref, iters, spec, out, dump):
             step = KnockedStep(model, bl, knock, pdl=True, compile_io=True)
             with torch.no_grad():
                 got = step(cache, x, sig)
-            row["max_abs_diff_vs_eager_step"] = max(
-                float((got[s].float() - ref[s].float()).abs().max()) for s in ref)
+            row["max_abs_diff_vs_eager_step"] = bench.max_abs_diff(got, ref)
             row["median_ms"], row["min_ms"] = bench._graph_ms(
                 lambda step=step: step(cache, x, sig), iters, 5)
         except Exception as e:  # report, don't hide
