@@ -31,10 +31,11 @@ def test_fused_step_matches_the_model():
     splits, a head dim that is no power of two (QKV tiles wider than a head, as in the small
     preset), a layer without cross-attention / causal mask / qk-norm, operands loaded before
     the PDL wait (context key blocks, epilogue vectors) with each split-K and without qk-norm
-    or gates, per-GEMM tiles, nothing loaded before the wait (the first defaults), a step that may read layer i's cache only after its
-    ``wait_layer(i)`` hook, benchmarks/prefill_gemm.py's hand launch of the GEMM kernel, the
-    two-stream prefill's head-split kernel against the model's prefill, a 3-step Euler loop with a committed prefix, steps given batched time terms, and the errors for what the kernels do not
-    support."""
+    or gates, per-GEMM tiles, nothing loaded before the wait (the first defaults), a step that
+    may read layer i's cache only after its ``wait_layer(i)`` hook, benchmarks/prefill_gemm.py's
+    hand launch of the GEMM kernel, the two-stream prefill's head-split kernel against the
+    model's prefill, a 3-step Euler loop with a committed prefix, steps given batched time
+    terms, and the errors for what the kernels do not support."""
     cases = ("default", "one_split", "row_tiles", "atomic", "atomic_splits", "preload",
              "preload_det", "preload_plain", "gemm_tiles", "no_preload", "hd24", "plain", "wait_layer",
              "prefill_gemm", "prefill_split", "euler", "time_terms", "errors")
@@ -97,8 +98,8 @@ def test_refuses_weights_the_kernels_would_misread():
 
 def test_narrow_linear_is_the_linear_in_fp32():
     """The fused step's encoders / heads as a multiply-sum: the Linear's output, in both of
-    their shapes (few inputs, few outputs), exactly rounded like a fp32-accumulated GEMM in
-    bf16 (a wrong axis or a dropped bias is off by far more)."""
+    their shapes (few inputs, few outputs); in bf16 within one rounding step of an
+    fp32-accumulated GEMM (a wrong axis or a dropped bias is off by far more)."""
     import torch
     from uniwam_policy.fused import narrow_linear
 
