@@ -112,9 +112,6 @@ class Blocks:
     attn_stages: int = 3
     attn_warps: int = 8
     ln_warps: int = 8
-    # rows each tail program normalizes when a residual GEMM runs the next LayerNorm in its
-    # tail (``_ln_tail``: 3 kernels fewer a layer); 0: LayerNorms as kernels of their own
-    ln_tail: int = 0
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -136,8 +133,7 @@ class Blocks:
                 continue
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
-                            ("ln_tail", (0, 1, 2, 4, 8, 16))):
+        for name, valid in (("atomic", (0, 1)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
                                  f"{getattr(self, name)}")
@@ -191,73 +187,30 @@ if triton is not None:
         return tot, last
 
     @triton.jit
-    def _ln_mod_rows(x_ptr, stride_xm, rows, M, mod_ptr, stride_modm, modp_ptr, lnw_ptr,
-                     lnb_ptr, out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
-                     AFFINE: tl.constexpr, BK: tl.constexpr):
-        """Rows ``rows`` (R,) of out = LayerNorm(x)[* w + b][* (1 + scale) + shift], those
-        < M, in out's dtype; the adaLN shift / scale are the token's time modulation (M, 6, K)
-        plus the layer's own (6, K). x is read past L1: other programs' atomics wrote it."""
+    def _ln_mod_kernel(x_ptr, stride_xm, mod_ptr, stride_modm, modp_ptr, lnw_ptr, lnb_ptr,
+                       out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
+                       AFFINE: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr):
+        """Row m: out = LayerNorm(x)[* w + b][* (1 + scale) + shift], in out's dtype; the adaLN
+        shift / scale are the token's time modulation (M, 6, K) plus the layer's own (6, K)."""
+        _enter(PDL)
+        m = tl.program_id(0)
         k = tl.arange(0, BK)
         kk = k < K
-        ok = (rows[:, None] < M) & kk[None, :]
-        x = tl.load(x_ptr + rows[:, None] * stride_xm + k[None, :], mask=ok, other=0.0,
-                    cache_modifier=".cg")
-        mean = tl.sum(x, 1) / K
-        xc = tl.where(ok, x - mean[:, None], 0.0)
-        h = xc / tl.sqrt(tl.sum(xc * xc, 1) / K + eps)[:, None]
+        x = tl.load(x_ptr + m * stride_xm + k, mask=kk, other=0.0)
+        mean = tl.sum(x, 0) / K
+        xc = tl.where(kk, x - mean, 0.0)
+        h = xc / tl.sqrt(tl.sum(xc * xc, 0) / K + eps)
         if AFFINE:
-            h = h * _vec(lnw_ptr, k, kk)[None, :] + _vec(lnb_ptr, k, kk)[None, :]
+            h = (h * tl.load(lnw_ptr + k, mask=kk, other=0.0).to(tl.float32)
+                 + tl.load(lnb_ptr + k, mask=kk, other=0.0).to(tl.float32))
         if SH >= 0:
-            row = mod_ptr + rows[:, None] * stride_modm + k[None, :]
-            sh = (tl.load(row + SH * K, mask=ok, other=0.0).to(tl.float32)
-                  + _vec(modp_ptr + SH * K, k, kk)[None, :])
-            sc = (tl.load(row + SC * K, mask=ok, other=0.0).to(tl.float32)
-                  + _vec(modp_ptr + SC * K, k, kk)[None, :])
+            row = mod_ptr + m * stride_modm + k
+            sh = (tl.load(row + SH * K, mask=kk, other=0.0).to(tl.float32)
+                  + tl.load(modp_ptr + SH * K + k, mask=kk, other=0.0).to(tl.float32))
+            sc = (tl.load(row + SC * K, mask=kk, other=0.0).to(tl.float32)
+                  + tl.load(modp_ptr + SC * K + k, mask=kk, other=0.0).to(tl.float32))
             h = h * (1.0 + sc) + sh
-        tl.store(out_ptr + rows[:, None] * stride_om + k[None, :],
-                 h.to(out_ptr.dtype.element_ty), mask=ok)
-
-    @triton.jit
-    def _ln_mod_kernel(x_ptr, stride_xm, mod_ptr, stride_modm, modp_ptr, lnw_ptr, lnb_ptr,
-                       out_ptr, stride_om, M, K, eps, SH: tl.constexpr, SC: tl.constexpr,
-                       AFFINE: tl.constexpr, BK: tl.constexpr, ROWS: tl.constexpr,
-                       PDL: tl.constexpr):
-        """:func:`_ln_mod_rows` of rows pid * ROWS + (0 .. ROWS - 1)."""
-        _enter(PDL)
-        _ln_mod_rows(x_ptr, stride_xm, tl.program_id(0) * ROWS + tl.arange(0, ROWS), M,
-                     mod_ptr, stride_modm, modp_ptr, lnw_ptr, lnb_ptr, out_ptr, stride_om, K,
-                     eps, SH, SC, AFFINE, BK)
-
-    @triton.jit
-    def _ln_tail(done_ptr, n_progs, n_tail, rpp, x_ptr, stride_xm, M, mod_ptr, stride_modm,
-                 modp_ptr, lnw_ptr, lnb_ptr, out_ptr, stride_om, K, eps, SH: tl.constexpr,
-                 SC: tl.constexpr, AFFINE: tl.constexpr, BK: tl.constexpr,
-                 ROWS: tl.constexpr):
-        """A residual GEMM's LayerNorm tail, called by each of its ``n_progs`` programs after
-        its last write to x: the last ``n_tail`` programs to get here wait until all have,
-        then each normalizes its ``rpp`` rows (:func:`_ln_mod_rows`, ROWS at a time). So the
-        next LayerNorm needs no kernel of its own. The last of them re-zeroes the two counters
-        ``done`` [arrived, finished] for the next replay.
-
-        Only the last arrivals wait, so what they wait for is already running or queued behind
-        programs that finish: no deadlock however many programs fit on the GPU. Triton's CPU
-        interpreter runs programs one after another, so there ``n_tail`` must be 1."""
-        tl.debug_barrier()  # every thread's writes are issued before the release below
-        t = tl.atomic_add(done_ptr, 1, sem="acq_rel")
-        first = n_progs - n_tail
-        if t >= first:
-            seen = t + 1
-            while seen < n_progs:
-                seen = tl.atomic_add(done_ptr, 0, sem="acquire")
-            r_lo = (t - first) * rpp
-            for r0 in range(r_lo, r_lo + rpp, ROWS):
-                _ln_mod_rows(x_ptr, stride_xm, r0 + tl.arange(0, ROWS), M, mod_ptr,
-                             stride_modm, modp_ptr, lnw_ptr, lnb_ptr, out_ptr, stride_om, K,
-                             eps, SH, SC, AFFINE, BK)
-            tl.debug_barrier()
-            if tl.atomic_add(done_ptr + 1, 1, sem="acq_rel") == n_tail - 1:
-                tl.atomic_xchg(done_ptr + 1, 0)
-                tl.atomic_xchg(done_ptr, 0)
+        tl.store(out_ptr + m * stride_om + k, h.to(out_ptr.dtype.element_ty), mask=kk)
 
     @triton.jit
     def _dot_tile(a_ptr, stride_am, w_ptr, offs_m, offs_n, n_ok, M, K, k_lo, k_hi,
@@ -368,17 +321,13 @@ if triton is not None:
     @triton.jit
     def _matmul_residual_kernel(a_ptr, stride_am, w_ptr, b_ptr, x_ptr, stride_xm, mod_ptr,
                                 stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K, k_split,
-                                done_ptr, n_tail, rpp, lmodp_ptr, lnw_ptr, lnb_ptr, h_ptr,
-                                stride_hm, ln_eps, G: tl.constexpr, SPLIT: tl.constexpr,
-                                ATOMIC: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
-                                BK: tl.constexpr, PRE_EPI: tl.constexpr, LN: tl.constexpr,
-                                LSH: tl.constexpr, LSC: tl.constexpr, LAFFINE: tl.constexpr,
-                                LBK: tl.constexpr, LROWS: tl.constexpr, PDL: tl.constexpr):
+                                G: tl.constexpr, SPLIT: tl.constexpr, ATOMIC: tl.constexpr,
+                                BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
+                                PRE_EPI: tl.constexpr, PDL: tl.constexpr):
         """x (M, N) fp32 += [gate *] (a @ W^T + b), a (M, K), W (N, K); split-K over axis 2.
         ATOMIC: each split adds its gated part into x with fp32 atomics (no partials, no
         reduction, but the order of the adds, so the last bits, vary from run to run).
-        PRE_EPI: bias and gate are loaded before the PDL wait. LN: then h = the next
-        LayerNorm of x (columns LSH / LSC of mod + lmodp), in :func:`_ln_tail`."""
+        PRE_EPI: bias and gate are loaded before the PDL wait."""
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         pid_s = tl.program_id(2)
@@ -408,11 +357,6 @@ if triton is not None:
             if last:
                 tl.store(at, tl.load(at, mask=ok, other=0.0) + (tot + bias[None, :]) * gate,
                          mask=ok)
-        if LN:
-            _ln_tail(done_ptr, tl.num_programs(0) * tl.num_programs(1) * tl.num_programs(2),
-                     n_tail, rpp, x_ptr, stride_xm, M, mod_ptr, stride_modm, lmodp_ptr,
-                     lnw_ptr, lnb_ptr, h_ptr, stride_hm, N, ln_eps, LSH, LSC, LAFFINE, LBK,
-                     LROWS)
 
     @triton.jit
     def _kv_block(k_ptr, v_ptr, head, skn, k0, Nk, HD: tl.constexpr, BD: tl.constexpr,
@@ -507,7 +451,6 @@ class _Workspace:
         self.f = torch.empty(M, m.action_ffn, dtype=dtype, device=dev)
         self.ws = torch.empty(M * ws_floats, dtype=torch.float32, device=dev)
         self.locks = torch.zeros(tiles, dtype=torch.int32, device=dev)  # kernels re-zero
-        self.done = torch.zeros(2, dtype=torch.int32, device=dev)  # LayerNorm tails' counters
 
 
 @dataclass(frozen=True)
@@ -642,9 +585,8 @@ class FusedActionStep:
         w = getattr(ln, "weight", None)
         _ln_mod_kernel[(M,)](
             x, x.stride(0), mod, mod.stride(0), modp, x if w is None else w,
-            x if w is None else ln.bias, out, out.stride(0), M, K, ln.eps, SH=sh, SC=sc,
-            AFFINE=w is not None, BK=_pow2(K), ROWS=1, num_warps=self.blocks.ln_warps,
-            **self._launch)
+            x if w is None else ln.bias, out, out.stride(0), K, ln.eps, SH=sh, SC=sc,
+            AFFINE=w is not None, BK=_pow2(K), num_warps=self.blocks.ln_warps, **self._launch)
 
     def _attn_args(self, k, v, km, Nq: int, Nk: int) -> dict:
         """The attention arguments a kernel takes (k / v: (B, heads, Nk, hd) with equal
@@ -668,41 +610,16 @@ class FusedActionStep:
             GELU=gelu, BM=shape.bm, BN=shape.bn, BK=bl.bk, num_warps=bl.num_warps,
             num_stages=bl.num_stages, **self._gemm)
 
-    def _tail_rows(self, M: int, n_progs: int, dev: torch.device) -> tuple[int, int]:
-        """-> (tail programs, rows each) of a LayerNorm tail over M rows in a GEMM of
-        ``n_progs`` programs: one per ``Blocks.ln_tail`` rows, but a single one under the CPU
-        interpreter, which runs programs in turn (an earlier arrival would wait forever)."""
-        rows = self.blocks.ln_tail
-        n_tail = 1 if dev.type == "cpu" else min(triton.cdiv(M, rows), n_progs)
-        rpp = triton.cdiv(triton.cdiv(M, n_tail), rows) * rows
-        return triton.cdiv(M, rpp), rpp
-
-    def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch, then=None):
-        """x += [gate column ``gate`` of mod + modp] * lin(a); ``gate`` -1: no gate. Then, if
-        ``then`` = (LayerNorm, shift column, scale column, that layer's modulation (6, D)),
-        ws.h = :meth:`_ln` of the new x: in the GEMM's tail with ``Blocks.ln_tail``."""
+    def _residual(self, a, lin, x, mod, modp, ws, gate, shape: _Launch):
+        """x += [gate column ``gate`` of mod + modp] * lin(a); ``gate`` -1: no gate."""
         M, K = a.shape
         N = lin.weight.shape[0]
         bl, s = self.blocks, shape
-        tail = then is not None and bl.ln_tail > 0
-        ln_args, ln_kw = (ws.done, 0, 0, modp, x, x, ws.h, 0, 0.0), {
-            "LN": False, "LSH": -1, "LSC": -1, "LAFFINE": False, "LBK": 16, "LROWS": 1}
-        if tail:
-            norm, sh, sc, lmodp = then
-            w = getattr(norm, "weight", None)
-            ln_args = (ws.done, *self._tail_rows(M, s.n_tiles * s.m_tiles * s.split, x.device),
-                       lmodp, x if w is None else w, x if w is None else norm.bias, ws.h,
-                       ws.h.stride(0), norm.eps)
-            ln_kw = {"LN": True, "LSH": sh, "LSC": sc, "LAFFINE": w is not None,
-                     "LBK": _pow2(N), "LROWS": bl.ln_tail}
         _matmul_residual_kernel[(s.n_tiles, s.m_tiles, s.split)](
             a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), mod, mod.stride(0), modp,
-            ws.ws, ws.locks, M, N, K, s.k_split, *ln_args, G=gate, SPLIT=s.split,
-            ATOMIC=bool(bl.atomic), BM=s.bm, BN=s.bn, BK=bl.bk, num_warps=bl.num_warps,
-            num_stages=bl.num_stages, **ln_kw, **self._gemm)
-        if then is not None and not tail:
-            norm, sh, sc, lmodp = then
-            self._ln(x, mod, lmodp, norm, ws.h, sh, sc)
+            ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bool(bl.atomic),
+            BM=s.bm, BN=s.bn, BK=bl.bk, num_warps=bl.num_warps,
+            num_stages=bl.num_stages, **self._gemm)
 
     def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape: _Launch):
         """q -> ws.q, k / v -> the cache's action slots."""
@@ -761,28 +678,24 @@ class FusedActionStep:
             raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
         ws = self._workspace(M, emb_a.dtype, x.device)
         plan = self._plan(M)
-        layers = [layer.action for layer in model.layers]
-        # each LayerNorm but the first follows a residual GEMM, which runs it (``then``)
-        self._ln(x, mod, layers[0].modulation, layers[0].norm1, ws.h, 0, 1)
-        for i, ex in enumerate(layers):
+        for i, layer in enumerate(model.layers):
             if wait_layer is not None and i:
                 wait_layer(i)
-            p = ex.modulation  # the layer's own (6, D)
+            ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
+            self._ln(x, mod, p, ex.norm1, ws.h, 0, 1)
             self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"])
             self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
                             self.m.causal_actions, n_ctx)
-            ffn_ln = (ex.norm2, 3, 4, p)
-            self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"],
-                           then=(ex.norm_x, -1, -1, p) if ex.cross else ffn_ln)
+            self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"])
             if ex.cross:
+                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1)
                 ck, cv = cache.ck[i], cache.cv[i]
                 self._matmul(ws.h, ex.cq, ws.q, False, plan["cq"])
                 self._attention(ws.q, ws.o, B, self._attn_args(ck, cv, kmask, Na, ck.shape[2]),
                                 0, False, ck.shape[2])
-                self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"], then=ffn_ln)
+                self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"])
+            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4)
             self._matmul(ws.h, ex.ffn[0], ws.f, True, plan["up"])
-            nxt = layers[i + 1] if i + 1 < len(layers) else None
-            self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"],
-                           then=None if nxt is None else (nxt.norm1, 0, 1, nxt.modulation))
+            self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"])
         return self._outputs(x, emb_a, counts)

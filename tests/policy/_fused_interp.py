@@ -269,15 +269,6 @@ CASES = {
     "hd24": lambda: check_step({**ONE, "head_dim": 24}, None),
     "plain": lambda: check_step({**ONE, "causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
-    # each LayerNorm but the first in the tail of the residual GEMM before it: across layers
-    # (deterministic split-K), in chunks of 4 rows that leave a partial one (24 rows, tails
-    # of 16 rows: the chunks past the last row are masked); fp32-atomic splits; a single
-    # split and no cross-attention (the self-attention's output GEMM runs the FFN's norm)
-    "ln_tail": lambda: check_step(None, Blocks(ln_tail=4)),
-    "ln_tail_atomic": lambda: check_step(ONE, Blocks(ln_tail=16, atomic=1, bk=16, bn=16),
-                                         repeatable=False),
-    "ln_tail_plain": lambda: check_step({**ONE, "action_cross_attn": False},
-                                        Blocks(ln_tail=1, target_ctas=1)),
     "wait_layer": check_wait_layer,
     "prefill_gemm": check_prefill_gemm_benchmark,
     "prefill_split": check_prefill_split,

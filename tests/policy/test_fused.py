@@ -37,8 +37,7 @@ def test_fused_step_matches_the_model():
     model's prefill, a 3-step Euler loop with a committed prefix, steps given batched time
     terms, and the errors for what the kernels do not support."""
     cases = ("default", "one_split", "row_tiles", "atomic", "atomic_splits", "preload",
-             "preload_det", "preload_plain", "gemm_tiles", "no_preload", "hd24", "plain",
-             "ln_tail", "ln_tail_atomic", "ln_tail_plain", "wait_layer",
+             "preload_det", "preload_plain", "gemm_tiles", "no_preload", "hd24", "plain", "wait_layer",
              "prefill_gemm", "prefill_split", "euler", "time_terms", "errors")
     r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
