@@ -5,7 +5,8 @@ Why: at M = rows x H = 64 tokens the step is latency-bound, not bandwidth-bound.
 and cuDNN run about 23 kernels per action layer (2.70 ms a step for the paper preset on an H200,
 against 0.34 ms to read its weights once). Here one action layer is 11 kernels (7 without
 text/state cross-attention), and the step takes 1.78-2.02 ms on the same card
-(``benchmarks/results/fused_H200.json``; 1.59 ms on an H100 with the defaults and ``bn=64, atomic=1``):
+(``benchmarks/results/fused_H200.json``; 1.52 ms on an H100 with the defaults and ``bn=64,
+atomic=1``):
 
 1. LayerNorm + adaLN modulation of the fp32 residual stream, one program per token;
 2. QKV GEMM with bias and per-head q/k RMSNorm in its epilogue, which writes q to a buffer and
@@ -29,7 +30,12 @@ each head's attention in the tail of the GEMM that makes its q (2.50 ms); L2 pre
 next GEMM's weights (2.13 / 2.52 ms), or of each kernel's own operands, before the PDL wait (1.83
 against 1.65 ms, H200); the cross-attention's projections folded into the context keys / values,
 as one kernel for the sublayer (2.02-2.52 against 1.80 ms, H100: 1.5M fp32 atomic adds a layer)
-or as two (2.00-2.05 ms: the folded output GEMM is slower than the one it replaces).
+or as two (2.00-2.05 ms: the folded output GEMM is slower than the one it replaces); each
+LayerNorm but the first in the tail of the residual GEMM before it, the last programs to finish
+waiting on a counter for the rest and then normalizing a row each (3 kernels fewer a layer, at
+7f86c95): 1.745 against 1.552 ms a step, 24.58 against 22.49-22.58 ms a call (H100, run 1 of
+``attention_q_blocks_2026-12-22.json``), since the wait (a release fence, a counter round trip,
+the poll) costs more than the kernel boundary it replaces.
 
 Loads before the PDL wait (``Blocks.kv_preload``, ``pre_epi``): with programmatic dependent
 launch a kernel's programs are resident while the kernel before still runs, so what they read
@@ -44,7 +50,13 @@ The defaults (``benchmarks/results/step_anatomy_2026-12-22.json``, one H100, wit
 atomic=1`` and PDL; where the step's time goes by knock-out is there too): two context blocks
 before the wait, attention in 8 warps and 3 stages, LayerNorm in 8 warps take the step from
 1.79 to 1.71 ms; the epilogue vectors before the wait to 1.63; cross-q / FFN-up column tiles of
-16 (``wide_bn``; 192 and 256 programs instead of 48 and 64) to 1.59. Slower, so not defaults:
+16 (``wide_bn``; 192 and 256 programs instead of 48 and 64) to 1.59. Then attention programs
+of 16 query rows (``attn_bq``: two a head, 96 an attention instead of 48; a causal one stops at
+the key block of its last query) in 4 warps and 1 stage: a step 1.569 -> 1.519 ms, the call
+22.68 -> 22.07 ms, then 22.60 -> 22.04-22.12 ms on a rerun, and with the deterministic split-K
+25.64 -> 24.96 ms (H100, ``benchmarks/results/attention_q_blocks_2026-12-22.json`` runs 2-4;
+beside it: 2 stages 1.534 ms, 8 warps 1.529, 32-row programs 1.561, key blocks of 32 / 128
+1.578 / 1.558, one / no context block before the wait 1.564 / 1.629). Slower, so not defaults:
 QKV row tiles of 32 (1.86 ms), more K splits (``target_ctas`` 192 / 256: 1.81-1.83), K tiles of
 64 (1.75), 3 GEMM stages (1.71), and QKV column tiles across heads with the q/k RMSNorm moved
 into the attention kernel (1.63-1.74 ms; code at c7e4a1f).
@@ -109,9 +121,10 @@ class Blocks:
     # the cross-q and FFN-up GEMMs' column tile (0: bn); narrow, so that these GEMMs, which do
     # not split K, still fill the SMs (paper preset: 192 and 256 programs, not 48 and 64)
     wide_bn: int = 16
-    attn_stages: int = 3
-    attn_warps: int = 8
+    attn_stages: int = 1
+    attn_warps: int = 4
     ln_warps: int = 8
+    attn_bq: int = 16  # query rows of an attention program (0: all of a head's, one program)
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -127,9 +140,9 @@ class Blocks:
         return cls(**kw)
 
     def __post_init__(self):
-        for name in ("bm", "bk", "bn", "bkv", "qkv_bm", "wide_bn"):
+        for name in ("bm", "bk", "bn", "bkv", "qkv_bm", "wide_bn", "attn_bq"):
             v = getattr(self, name)
-            if name in ("qkv_bm", "wide_bn") and v == 0:
+            if name in ("qkv_bm", "wide_bn", "attn_bq") and v == 0:
                 continue
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
@@ -370,11 +383,10 @@ if triton is not None:
                 tl.load(v_ptr + at, mask=kv, other=0.0, cache_modifier=".cg"))
 
     @triton.jit
-    def _softmax_block(q, kt, vt, k0, m_i, l_i, acc, km_ptr, skm, b, Nk, n_free, scale,
-                       CAUSAL: tl.constexpr, KMASK: tl.constexpr, BQ: tl.constexpr,
-                       BKV: tl.constexpr):
-        """The online softmax over keys k0:k0 + BKV (kt, vt) -> (m_i, l_i, acc) updated."""
-        offs_q = tl.arange(0, BQ)
+    def _softmax_block(q, kt, vt, k0, offs_q, m_i, l_i, acc, km_ptr, skm, b, Nk, n_free,
+                       scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr, BKV: tl.constexpr):
+        """The online softmax of queries offs_q (q) over keys k0:k0 + BKV (kt, vt) -> (m_i,
+        l_i, acc) updated."""
         offs_k = k0 + tl.arange(0, BKV)
         s = tl.dot(q, tl.trans(kt)) * scale  # (BQ, BKV)
         key = offs_k[None, :]
@@ -398,15 +410,18 @@ if triton is not None:
                           n_free, heads, scale, CAUSAL: tl.constexpr, KMASK: tl.constexpr,
                           HD: tl.constexpr, BQ: tl.constexpr, BD: tl.constexpr,
                           BKV: tl.constexpr, PRE: tl.constexpr, PDL: tl.constexpr):
-        """Program (b * heads + hh): softmax(q k^T * scale) v of head hh of batch row b over the
-        row's Nk keys. q and out are (B * Nq, heads * HD) row-major; k / v (B, heads, Nk, HD)
-        with strides skb, skh, skn. Keys < n_free are always readable; with CAUSAL, key
-        n_free + i is read by queries >= i; with KMASK, key i only where km[b, i] != 0. The
-        first PRE key blocks are loaded before the PDL wait: the launcher guarantees that they
-        hold only keys no kernel of the step writes (the context)."""
-        pid = tl.program_id(0)
-        b = pid // heads
-        hh = pid % heads
+        """Program (b * heads + hh) * cdiv(Nq, BQ) + j: softmax(q k^T * scale) v of queries
+        j * BQ .. j * BQ + BQ - 1 of head hh of batch row b over the row's Nk keys. q and out
+        are (B * Nq, heads * HD) row-major; k / v (B, heads, Nk, HD) with strides skb, skh,
+        skn. Keys < n_free are always readable; with CAUSAL, key n_free + i is read by queries
+        >= i; with KMASK, key i only where km[b, i] != 0. The first PRE key blocks are loaded
+        before the PDL wait: the launcher guarantees that they hold only keys no kernel of the
+        step writes (the context)."""
+        n_qb = tl.cdiv(Nq, BQ)
+        bh = tl.program_id(0) // n_qb
+        q0 = (tl.program_id(0) % n_qb) * BQ
+        b = bh // heads
+        hh = bh % heads
         head = b * skb + hh * skh
         if PRE >= 1:
             k_0, v_0 = _kv_block(k_ptr, v_ptr, head, skn, 0, Nk, HD, BD, BKV)
@@ -414,7 +429,7 @@ if triton is not None:
             k_1, v_1 = _kv_block(k_ptr, v_ptr, head, skn, BKV, Nk, HD, BD, BKV)
         _enter(PDL)
         A = heads * HD
-        offs_q = tl.arange(0, BQ)
+        offs_q = q0 + tl.arange(0, BQ)
         d = tl.arange(0, BD)
         qk = (offs_q[:, None] < Nq) & (d[None, :] < HD)
         q = tl.load(q_ptr + (b * Nq + offs_q)[:, None] * A + hh * HD + d[None, :], mask=qk,
@@ -423,15 +438,18 @@ if triton is not None:
         l_i = tl.zeros([BQ], dtype=tl.float32)
         acc = tl.zeros([BQ, BD], dtype=tl.float32)
         if PRE >= 1:
-            m_i, l_i, acc = _softmax_block(q, k_0, v_0, 0, m_i, l_i, acc, km_ptr, skm, b, Nk,
-                                           n_free, scale, CAUSAL, KMASK, BQ, BKV)
+            m_i, l_i, acc = _softmax_block(q, k_0, v_0, 0, offs_q, m_i, l_i, acc, km_ptr, skm,
+                                           b, Nk, n_free, scale, CAUSAL, KMASK, BKV)
         if PRE >= 2:
-            m_i, l_i, acc = _softmax_block(q, k_1, v_1, BKV, m_i, l_i, acc, km_ptr, skm, b, Nk,
-                                           n_free, scale, CAUSAL, KMASK, BQ, BKV)
-        for k0 in range(PRE * BKV, Nk, BKV):
+            m_i, l_i, acc = _softmax_block(q, k_1, v_1, BKV, offs_q, m_i, l_i, acc, km_ptr,
+                                           skm, b, Nk, n_free, scale, CAUSAL, KMASK, BKV)
+        k_end = Nk
+        if CAUSAL:  # this block's queries read no action key past its last query
+            k_end = tl.minimum(Nk, n_free + q0 + BQ)
+        for k0 in range(PRE * BKV, k_end, BKV):
             kt, vt = _kv_block(k_ptr, v_ptr, head, skn, k0, Nk, HD, BD, BKV)
-            m_i, l_i, acc = _softmax_block(q, kt, vt, k0, m_i, l_i, acc, km_ptr, skm, b, Nk,
-                                           n_free, scale, CAUSAL, KMASK, BQ, BKV)
+            m_i, l_i, acc = _softmax_block(q, kt, vt, k0, offs_q, m_i, l_i, acc, km_ptr, skm,
+                                           b, Nk, n_free, scale, CAUSAL, KMASK, BKV)
         out = acc / tl.where(l_i > 0, l_i, 1.0)[:, None]
         tl.store(o_ptr + (b * Nq + offs_q)[:, None] * A + hh * HD + d[None, :],
                  out.to(o_ptr.dtype.element_ty), mask=qk)
@@ -598,7 +616,8 @@ class FusedActionStep:
                 "skn": k.stride(2), "km_ptr": k if km is None else km,
                 "skm": 0 if km is None else km.stride(0), "Nq": Nq, "Nk": Nk,
                 "heads": self.m.heads, "scale": 1.0 / math.sqrt(self.m.head_dim),
-                "KMASK": km is not None, "HD": self.m.head_dim, "BQ": _pow2(Nq),
+                "KMASK": km is not None, "HD": self.m.head_dim,
+                "BQ": min(self.blocks.attn_bq or _pow2(Nq), _pow2(Nq)),
                 "BD": _pow2(self.m.head_dim), "BKV": min(self.blocks.bkv, _pow2(Nk))}
 
     def _matmul(self, a, lin, out, gelu, shape: _Launch):
@@ -641,7 +660,7 @@ class FusedActionStep:
         wholly inside them may be loaded before the PDL wait."""
         Nk, bkv = attn["Nk"], attn["BKV"]
         stable = triton.cdiv(Nk, bkv) if n_stable >= Nk else n_stable // bkv
-        _attention_kernel[(B * self.m.heads,)](
+        _attention_kernel[(B * self.m.heads * triton.cdiv(attn["Nq"], attn["BQ"]),)](
             q_ptr=q, o_ptr=out, n_free=n_free, CAUSAL=causal,
             PRE=min(self.blocks.kv_preload, stable), num_warps=self.blocks.attn_warps,
             num_stages=self.blocks.attn_stages, **attn, **self._launch)

@@ -269,6 +269,10 @@ CASES = {
     "hd24": lambda: check_step({**ONE, "head_dim": 24}, None),
     "plain": lambda: check_step({**ONE, "causal_actions": False, "action_cross_attn": False,
                                  "qk_norm": False}, None),
+    # attention programs of 16 query rows: a horizon of 40 gives 3 blocks of them (the last
+    # partial); the causal self-attention's first block skips the key block past its last
+    # query (keys 64-77: 38 context keys, then the actions), the cross-attention reads all
+    "attn_q_blocks": lambda: check_step({**ONE, "horizon": 40}, Blocks(attn_bq=16, bkv=16)),
     "wait_layer": check_wait_layer,
     "prefill_gemm": check_prefill_gemm_benchmark,
     "prefill_split": check_prefill_split,
