@@ -40,6 +40,8 @@ def main(argv=None) -> int:
                         'work uncompiled (repeatable; "" = defaults)')
     p.add_argument("--iters", type=int, default=50)
     p.add_argument("--profile", action="store_true", help="kernel table of each spec's step")
+    p.add_argument("--profile-top", type=int, default=16, metavar="N",
+                   help="kernels listed in each --profile table (by time)")
     p.add_argument("--compiled", action="store_true", help="also time the compiled step")
     p.add_argument("--prefill", action="append", default=[],
                    choices=("compiled", "packed", "streams", "autotune"),
@@ -94,7 +96,7 @@ def main(argv=None) -> int:
             row.update(median_ms=med, min_ms=best, max_abs_diff_vs_eager_step=diff)
             if a.profile:
                 g_step, _ = bench.capture_graph(lambda step=step: step(cache, x, sig))
-                row["profile_one_step"] = bench._profile(g_step.replay, top=16)
+                row["profile_one_step"] = bench._profile(g_step.replay, top=a.profile_top)
         except Exception as e:  # report, don't hide
             row["error"] = f"{type(e).__name__}: {str(e)[:300]}"
         out["fused"].append(row)
