@@ -63,7 +63,8 @@ def _shapes(m) -> dict:
 def _shape_case(step, plan, ws, key, N, K, kind, a, dev, g, l2, sms, peak_bytes) -> dict:
     """The step's kernel, cuBLAS and a streaming read on one GEMM shape -> its result row."""
     m, M = step.m, a.rows
-    copies = max(2, -(-2 * l2 // (N * K * 2)) + 1)
+    # --hot: one copy, read again by every launch from the L2 (what a prefetch would give)
+    copies = 1 if a.hot else max(2, -(-2 * l2 // (N * K * 2)) + 1)
     lins = [torch.nn.Linear(K, N, device=dev, dtype=torch.bfloat16) for _ in range(copies)]
     x = torch.randn(M, K, device=dev, dtype=torch.bfloat16, generator=g)
     out = torch.empty(M, N, device=dev, dtype=torch.bfloat16)
@@ -128,6 +129,8 @@ def main(argv=None) -> int:
     p.add_argument("--blocks", default="bn=64,atomic=1", help="FusedActionStep tile spec")
     p.add_argument("--reps", type=int, default=24, help="launches per graph")
     p.add_argument("--iters", type=int, default=30)
+    p.add_argument("--hot", action="store_true",
+                   help="one weight copy, so every launch reads it from the L2, not HBM")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if not torch.cuda.is_available() or triton is None:
@@ -154,9 +157,10 @@ def main(argv=None) -> int:
     ws = fused._Workspace(M, m, torch.bfloat16, dev, 8 * 4096, 4096)
     g = torch.Generator(device=dev).manual_seed(0)
     res = {"device": name, "torch": torch.__version__, "triton": triton.__version__,
-           "sms": sms, "rows": M, "blocks": a.blocks, "reps": a.reps,
+           "sms": sms, "rows": M, "blocks": a.blocks, "reps": a.reps, "hot_l2": a.hot,
            "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "what": "median us per launch, weights cycled past L2, PDL on for Triton kernels",
+           "what": "median us per launch, weights cycled past L2 (--hot: one copy, read from "
+                   "L2), PDL on for Triton kernels",
            "shapes": {}}
     path = bench.card_path(a.out, "step_gemm", name)
     layer = {"triton": 0.0, "cublas": 0.0, "read": 0.0, "read4": 0.0, "floor": 0.0}
