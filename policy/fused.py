@@ -88,6 +88,8 @@ from dataclasses import dataclass, fields
 
 import torch
 
+from .model import pack_order
+
 try:
     import triton
     import triton.language as tl
@@ -125,6 +127,14 @@ class Blocks:
     attn_warps: int = 4
     ln_warps: int = 8
     attn_bq: int = 16  # query rows of an attention program (0: all of a head's, one program)
+    # 1: the sampler runs its Euler steps through ``FusedActionStep.integrate``, the work
+    # between two steps (output norm, heads, update, prefix, encoders, layer 0's first
+    # LayerNorm) one kernel; 0: a step a call, that work compiled by inductor (~11 kernels)
+    io_kernel: int = 1
+    # the between-steps kernel's warps: at 8, its programs hold a head's and an encoder's
+    # 32 x 1024 weight tiles (paper preset) in 255 registers and spill 36 bytes; at 16 the
+    # cap of 128 registers spills 88 (benchmarks/fused_compile.py)
+    io_warps: int = 8
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -146,12 +156,14 @@ class Blocks:
                 continue
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1))):
+        for name, valid in (("atomic", (0, 1)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
+                            ("io_kernel", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
                                  f"{getattr(self, name)}")
         if (self.target_ctas < 1 or self.num_warps < 1 or self.num_stages < 1
-                or self.attn_stages < 1 or self.attn_warps < 1 or self.ln_warps < 1):
+                or self.attn_stages < 1 or self.attn_warps < 1 or self.ln_warps < 1
+                or self.io_warps < 1):
             raise ValueError(f"Blocks counts must be >= 1, got {self}")
 
 
@@ -455,6 +467,92 @@ if triton is not None:
                  out.to(o_ptr.dtype.element_ty), mask=qk)
 
 
+    @triton.jit
+    def _io_row(m, j, x_ptr, emb_ptr, omod_ptr, out_eps, hw_ptr, hb_ptr, ew_ptr, eb_ptr, pos_ptr,
+                act_ptr, pre_ptr, dt_ptr, mod_ptr, stride_modm, modp_ptr, n1w_ptr, n1b_ptr,
+                n1_eps, h_ptr, N, D, P, DECODE: tl.constexpr, ENCODE: tl.constexpr,
+                AFFINE: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
+        """Token row m (horizon step j) of one stream, whose action vector (N features, fp32)
+        is at act_ptr: see :func:`_io_kernel`. Rounds to the weights' dtype where the model's
+        own input / output work does (its encoder / head inputs and outputs, the positions)."""
+        d = tl.arange(0, BD)
+        dd = d < D
+        n = tl.arange(0, BN)
+        nn = n < N
+        wdt = hw_ptr.dtype.element_ty
+        # weights (no kernel of the call writes them): in flight before the PDL wait
+        if DECODE:
+            w_head = tl.load(hw_ptr + n[:, None] * D + d[None, :],
+                             mask=nn[:, None] & dd[None, :], other=0.0)  # (BN, BD)
+            b_head = _vec(hb_ptr, n, nn)
+            o_sh = _vec(omod_ptr, d, dd)
+            o_sc = _vec(omod_ptr + D, d, dd)
+        if ENCODE:
+            w_enc = tl.load(ew_ptr + d[:, None] * N + n[None, :],
+                            mask=dd[:, None] & nn[None, :], other=0.0)  # (BD, BN)
+            b_enc = _vec(eb_ptr, d, dd)
+            pos = _vec(pos_ptr + j * D, d, dd)
+        _enter(PDL)
+        a = tl.load(act_ptr + n, mask=nn, other=0.0)
+        if DECODE:  # output norm, adaLN by the time embedding, head, Euler update, prefix
+            x = tl.load(x_ptr + m * D + d, mask=dd, other=0.0).to(wdt).to(tl.float32)
+            e = _vec(emb_ptr + m * D, d, dd)
+            xc = tl.where(dd, x - tl.sum(x, 0) / D, 0.0)
+            h = xc / tl.sqrt(tl.sum(xc * xc, 0) / D + out_eps)
+            sc = (o_sc + e).to(wdt).to(tl.float32)
+            sh = (o_sh + e).to(wdt).to(tl.float32)
+            h = (h * (1.0 + sc) + sh).to(wdt).to(tl.float32)
+            v = (tl.sum(w_head.to(tl.float32) * h[None, :], 1) + b_head).to(wdt)
+            a = a + tl.load(dt_ptr) * v.to(tl.float32)
+            is_pre = (n * 0 + j) < P  # (BN,): the interpreter takes no scalar & vector mask
+            committed = tl.load(pre_ptr + n, mask=nn & is_pre, other=0.0)
+            a = tl.where(is_pre, committed, a)
+            tl.store(act_ptr + n, a, mask=nn)
+        if ENCODE:  # encoder + position -> the fp32 residual row, then layer 0's first LN
+            ab = a.to(wdt).to(tl.float32)
+            xe = (tl.sum(w_enc.to(tl.float32) * ab[None, :], 1) + b_enc).to(wdt).to(tl.float32)
+            xe = (xe + pos).to(wdt).to(tl.float32)
+            tl.store(x_ptr + m * D + d, xe, mask=dd)
+            xc = tl.where(dd, xe - tl.sum(xe, 0) / D, 0.0)
+            g = xc / tl.sqrt(tl.sum(xc * xc, 0) / D + n1_eps)
+            if AFFINE:
+                g = g * _vec(n1w_ptr, d, dd) + _vec(n1b_ptr, d, dd)
+            row = mod_ptr + m * stride_modm
+            g = (g * (1.0 + _vec(row + D, d, dd) + _vec(modp_ptr + D, d, dd))
+                 + _vec(row, d, dd) + _vec(modp_ptr, d, dd))
+            tl.store(h_ptr + m * D + d, g.to(h_ptr.dtype.element_ty), mask=dd)
+
+    @triton.jit
+    def _io_kernel(x_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, hw1, hb1, ew1, eb1,
+                   pos_ptr, act0, act1, pre0, pre1, dt_ptr, mod_ptr, stride_modm, modp_ptr,
+                   n1w_ptr, n1b_ptr, n1_eps, h_ptr, B0, N0, N1, Na, P, D,
+                   DECODE: tl.constexpr, ENCODE: tl.constexpr, AFFINE: tl.constexpr,
+                   BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
+        """The work between two Euler steps, one program per action token row m = b * Na + j
+        (every op in it is row-local). DECODE: x (M, D) fp32, the last layer's residual stream
+        -> output LayerNorm modulated by emb (M, D) + omod (2, D) -> head -> velocity v;
+        action += dt * v, then the committed prefix (j < P) re-imposed; the fp32 action
+        vectors (B_s, Na, N_s) of the rows' stream are updated in place. ENCODE: the action
+        vector -> encoder + position -> x, and x -> layer 0's first LayerNorm (``n1``,
+        modulated by columns 0 / 1 of mod (M, 6 D) + modp (6, D)) -> h (M, D), the next
+        step's first GEMM input. Rows b < B0 are stream 0's (weights hw0 ...), the rest
+        stream 1's."""
+        m = tl.program_id(0)
+        b = m // Na
+        j = m % Na
+        if b < B0:
+            _io_row(m, j, x_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, pos_ptr,
+                    act0 + m * N0, pre0 + m * N0, dt_ptr, mod_ptr, stride_modm, modp_ptr,
+                    n1w_ptr, n1b_ptr, n1_eps, h_ptr, N0, D, P, DECODE, ENCODE, AFFINE, BD, BN,
+                    PDL)
+        else:
+            r = m - B0 * Na
+            _io_row(m, j, x_ptr, emb_ptr, omod_ptr, out_eps, hw1, hb1, ew1, eb1, pos_ptr,
+                    act1 + r * N1, pre1 + r * N1, dt_ptr, mod_ptr, stride_modm, modp_ptr,
+                    n1w_ptr, n1b_ptr, n1_eps, h_ptr, N1, D, P, DECODE, ENCODE, AFFINE, BD, BN,
+                    PDL)
+
+
 class _Workspace:
     """Buffers of one (rows M, device) shape, kept across calls (fixed addresses for graphs).
     ``ws_floats``: fp32 split-K partials per row (the largest splits x N of the step's GEMMs);
@@ -464,6 +562,7 @@ class _Workspace:
                  tiles: int):
         A = m.heads * m.head_dim
         self.h = torch.empty(M, m.action_dim, dtype=dtype, device=dev)  # LayerNorm outputs
+        self.x = torch.empty(M, m.action_dim, dtype=torch.float32, device=dev)  # integrate's
         self.q = torch.empty(M, A, dtype=dtype, device=dev)
         self.o = torch.empty(M, A, dtype=dtype, device=dev)
         self.f = torch.empty(M, m.action_ffn, dtype=dtype, device=dev)
@@ -666,43 +765,28 @@ class FusedActionStep:
             num_stages=self.blocks.attn_stages, **attn, **self._launch)
 
     # --- the step ------------------------------------------------------------------------------
-    @torch.no_grad()
-    def __call__(self, cache, actions: dict[str, torch.Tensor], act_sigma: torch.Tensor,
-                 wait_layer=None, time: tuple | None = None):
-        """``wait_layer(i)``, if given, is called before the step reads layer i's self-attention
-        K/V, so it can wait for a prefill still running on another stream; ``wait_layer(0)``
-        comes before anything else of the cache is read, and must also make ready the context
-        mask and every layer's cross-attention K/V (the packed context GEMM, before the
-        prefill's layers, makes them all at once). ``time``: this step's entry of
-        :meth:`time_terms` (made from ``act_sigma``), else they are made here."""
+    def _check_cache(self, cache, Na: int) -> None:
         if cache.n_ctx is None:
             raise ValueError("FusedActionStep needs a static-KV cache: prefill(..., reserve=Na)")
-        model = self.model
-        counts = cache.counts
-        # the time terms read no cache: ahead of the wait, they overlap a prefill still running
-        emb_a, mod = time if time is not None else self._time(act_sigma, counts)
-        if wait_layer is not None:
-            wait_layer(0)
-        x, kmask = self._inputs(actions, counts, cache.ctx_mask, cache.ck[0] is not None)
-        B, Na, D = emb_a.shape
-        if B * Na != x.shape[0] or mod.shape != (x.shape[0], 6 * D):
-            raise ValueError(f"time terms for {B} x {Na} token rows, this step has "
-                             f"{x.shape[0]}")
-        M, n_ctx = B * Na, cache.n_ctx
-        if cache.k[0].shape[2] != n_ctx + Na:
-            raise ValueError(f"static KV cache has {cache.k[0].shape[2] - n_ctx} action slots, "
-                             f"this step has {Na} action tokens")
+        if cache.k[0].shape[2] != cache.n_ctx + Na:
+            raise ValueError(f"static KV cache has {cache.k[0].shape[2] - cache.n_ctx} action "
+                             f"slots, this step has {Na} action tokens")
         caches = [*cache.k, *cache.v, *(t for t in cache.ck + cache.cv if t is not None)]
         if any(t.stride(-1) != 1 for t in caches):  # the kernels step the head dim by 1
             raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
-        ws = self._workspace(M, emb_a.dtype, x.device)
-        plan = self._plan(M)
-        for i, layer in enumerate(model.layers):
+
+    def _layers(self, cache, x, mod, kmask, ws, B: int, Na: int, wait_layer=None,
+                first_ln: bool = True) -> None:
+        """Every action layer on the fp32 residual stream x (M, D), in place. ``first_ln``
+        False: ws.h already holds layer 0's first LayerNorm (``integrate``'s I/O kernel)."""
+        plan, n_ctx = self._plan(x.shape[0]), cache.n_ctx
+        for i, layer in enumerate(self.model.layers):
             if wait_layer is not None and i:
                 wait_layer(i)
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
-            self._ln(x, mod, p, ex.norm1, ws.h, 0, 1)
+            if i or first_ln:
+                self._ln(x, mod, p, ex.norm1, ws.h, 0, 1)
             self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"])
             self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
                             self.m.causal_actions, n_ctx)
@@ -717,4 +801,104 @@ class FusedActionStep:
             self._ln(x, mod, p, ex.norm2, ws.h, 3, 4)
             self._matmul(ws.h, ex.ffn[0], ws.f, True, plan["up"])
             self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"])
+
+    @torch.no_grad()
+    def __call__(self, cache, actions: dict[str, torch.Tensor], act_sigma: torch.Tensor,
+                 wait_layer=None, time: tuple | None = None):
+        """``wait_layer(i)``, if given, is called before the step reads layer i's self-attention
+        K/V, so it can wait for a prefill still running on another stream; ``wait_layer(0)``
+        comes before anything else of the cache is read, and must also make ready the context
+        mask and every layer's cross-attention K/V (the packed context GEMM, before the
+        prefill's layers, makes them all at once). ``time``: this step's entry of
+        :meth:`time_terms` (made from ``act_sigma``), else they are made here."""
+        if cache.n_ctx is None:
+            raise ValueError("FusedActionStep needs a static-KV cache: prefill(..., reserve=Na)")
+        counts = cache.counts
+        # the time terms read no cache: ahead of the wait, they overlap a prefill still running
+        emb_a, mod = time if time is not None else self._time(act_sigma, counts)
+        if wait_layer is not None:
+            wait_layer(0)
+        x, kmask = self._inputs(actions, counts, cache.ctx_mask, cache.ck[0] is not None)
+        B, Na, D = emb_a.shape
+        if B * Na != x.shape[0] or mod.shape != (x.shape[0], 6 * D):
+            raise ValueError(f"time terms for {B} x {Na} token rows, this step has "
+                             f"{x.shape[0]}")
+        self._check_cache(cache, Na)
+        ws = self._workspace(B * Na, emb_a.dtype, x.device)
+        self._layers(cache, x, mod, kmask, ws, B, Na, wait_layer)
         return self._outputs(x, emb_a, counts)
+
+    # --- the sampler's loop ------------------------------------------------------------------
+    def _io(self, x, ws, acts: list, pres: list, counts, dt, emb, mod, P: int) -> None:
+        """One launch of ``_io_kernel``: DECODE where ``emb`` (the step just run's time
+        embedding) is given, ENCODE where ``mod`` (the next step's modulation) is."""
+        model = self.model
+        streams = [s for s in pack_order() if counts.get(s, 0)]
+        hw = [model.action_head[s] for s in streams]
+        ew = [model.action_enc[s] for s in streams]
+        if len(streams) == 1:  # rows b >= B0 do not exist: the second set is never read
+            hw, ew, acts, pres = hw * 2, ew * 2, acts * 2, pres * 2
+        n1 = model.layers[0].action.norm1
+        w1 = getattr(n1, "weight", None)
+        M, D = x.shape
+        Na = M // sum(counts.values())
+        anchor = x if mod is None else mod
+        _io_kernel[(M,)](
+            x, x if emb is None else emb, model.action_out_mod, model.action_out_norm.eps,
+            hw[0].weight, hw[0].bias, ew[0].weight, ew[0].bias,
+            hw[1].weight, hw[1].bias, ew[1].weight, ew[1].bias, model.action_pos,
+            acts[0], acts[1], pres[0], pres[1], dt, anchor, anchor.stride(0),
+            model.layers[0].action.modulation, x if w1 is None else w1,
+            x if w1 is None else n1.bias, n1.eps, ws.h, counts.get(streams[0], 0),
+            hw[0].weight.shape[0], hw[1].weight.shape[0], Na, P, D,
+            DECODE=emb is not None, ENCODE=mod is not None, AFFINE=w1 is not None,
+            BD=_pow2(D), BN=_pow2(max(h.weight.shape[0] for h in hw)),
+            num_warps=self.blocks.io_warps, **self._launch)
+
+    @torch.no_grad()
+    def integrate(self, cache, x: dict[str, torch.Tensor], sigma: torch.Tensor,
+                  dt: torch.Tensor, prefix: dict[str, torch.Tensor] | None = None, P: int = 0,
+                  wait_layer=None) -> dict[str, torch.Tensor]:
+        """The sampler's whole Euler loop: every step's layers as the kernels above, and the
+        work between steps (output norm, heads, ``x += dt * v``, the prefix, the encoders, the
+        next step's first LayerNorm) as one kernel, not ~11 (``Blocks.io_kernel``).
+
+        x {stream: (B_s, H, dim_s) fp32, contiguous}: the noise with the prefix imposed,
+        integrated in place and returned; sigma (S, B, H) each step's action sigma; dt (S,)
+        fp32, sigma_{i+1} - sigma_i; prefix {stream: (B_s, H, dim_s)} committed actions, of
+        which the first P are re-imposed after every step. ``wait_layer`` as in
+        :meth:`__call__`, for the first step."""
+        counts = cache.counts
+        streams = [s for s in pack_order() if counts.get(s, 0)]
+        if sorted(streams) != sorted(x):
+            raise ValueError(f"actions for streams {sorted(x)}, the cache has rows of "
+                             f"{sorted(streams)}")
+        for s in streams:
+            t = x[s]
+            want = (counts[s], sigma.shape[2], self.model.action_enc[s].weight.shape[1])
+            if tuple(t.shape) != want or t.dtype != torch.float32 or not t.is_contiguous():
+                raise ValueError(f"x[{s!r}] must be contiguous fp32 of shape {want}, got "
+                                 f"{t.dtype} {tuple(t.shape)} (contiguous: {t.is_contiguous()})")
+        if P and (prefix is None or any(prefix[s].shape != x[s].shape for s in streams)):
+            raise ValueError(f"prefix length {P} needs prefix actions shaped like x")
+        if dt.shape != (sigma.shape[0],) or dt.dtype != torch.float32:
+            raise ValueError(f"dt must be fp32 of shape ({sigma.shape[0]},), got {dt.dtype} "
+                             f"{tuple(dt.shape)}")
+        terms = self.time_terms(sigma, counts)  # read no cache: before the wait
+        B, Na, D = terms[0][0].shape
+        self._check_cache(cache, Na)
+        acts = [x[s] for s in streams]
+        pres = [prefix[s].to(torch.float32).contiguous() for s in streams] if P else acts
+        ws = self._workspace(B * Na, terms[0][0].dtype, dt.device)
+        self._io(ws.x, ws, acts, pres, counts, dt, None, terms[0][1], P)
+        if wait_layer is not None:
+            wait_layer(0)
+        kmask = (cache.ctx_mask.reshape(B, -1).to(torch.int8) if cache.ck[0] is not None
+                 else None)
+        S = len(terms)
+        for i, (emb, mod) in enumerate(terms):
+            self._layers(cache, ws.x, mod, kmask, ws, B, Na, wait_layer if i == 0 else None,
+                         first_ln=False)
+            self._io(ws.x, ws, acts, pres, counts, dt[i:], emb,
+                     terms[i + 1][1] if i + 1 < S else None, P)
+        return x

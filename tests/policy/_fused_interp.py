@@ -20,7 +20,7 @@ from uniwam_policy.model import UniWAM  # noqa: E402
 COUNTS = {"manip": 2, "nav": 1}
 
 
-def _setup(model_over: dict | None = None, seed: int = 0):
+def _setup(model_over: dict | None = None, seed: int = 0, counts: dict | None = None):
     cfg = get_preset("tiny")
     if model_over:
         cfg = cfg.replace(model=model_over)
@@ -34,9 +34,9 @@ def _setup(model_over: dict | None = None, seed: int = 0):
                 p.normal_(0.0, 0.2)
             elif ".action." in f".{name}" and "norm" in name:  # q/k RMSNorm, cross LayerNorm
                 p.normal_(1.0, 0.3)
-    inp = model_inputs(cfg, COUNTS, seed=3)
+    inp = model_inputs(cfg, counts or COUNTS, seed=3)
     inp["text_mask"][0, 5:] = False  # a padded instruction: the cross-attention key mask
-    inp["text_mask"][2, 1:] = False
+    inp["text_mask"][-1, 1:] = False
     args = {k: inp[k] for k in ("counts", "lat_cur", "text_ids", "text_mask", "state",
                                 "state_valid")}
     return cfg, m, inp, args
@@ -131,6 +131,95 @@ def check_euler() -> None:
     for s in a:
         err = float((a[s] - b[s]).abs().max())
         assert err < 5e-5, f"{s}: 3-step Euler fused vs eager max |diff| {err}"
+
+
+@torch.no_grad()
+def check_integrate() -> None:
+    """``integrate`` (every Euler step's layers, the work between steps as one I/O kernel)
+    equals the eager sampler loop over the model's own step, with a committed prefix, for
+    both streams packed and for one stream alone; a wrong prefix length changes the result
+    (so the prefix is really imposed by the kernel), and bad shapes are refused."""
+    from uniwam_policy.flow import inference_sigmas
+
+    for counts in (COUNTS, {"nav": 2}):
+        cfg, m, inp, args = _setup(counts=counts)
+        H, S, P = cfg.model.horizon, 3, 2
+        ref_cache, cache = m.prefill(**args, reserve=H), m.prefill(**args, reserve=H)
+        noise = {s: torch.randn_like(v) for s, v in inp["actions"].items()}
+        prefix = {s: torch.randn_like(v) for s, v in noise.items()}
+        ref = euler_sample(lambda x, sg, m=m, c=ref_cache: m.action_step(c, x, sg), noise, S,
+                           prefix=prefix, prefix_len=P)
+        sig = [float(v) for v in inference_sigmas(S, cfg.train.sigma_k)]
+        B = sum(counts.values())
+        sigma = torch.tensor(sig[:-1])[:, None, None].expand(S, B, H).clone()
+        sigma[:, :, :P] = 0.0
+        dt = torch.tensor([b - a for a, b in zip(sig[:-1], sig[1:], strict=True)],
+                          dtype=torch.float32)
+        step = FusedActionStep(m)
+
+        def run(p, step=step, noise=noise, prefix=prefix, sigma=sigma, dt=dt, cache=cache):
+            x = {s: v.clone() for s, v in noise.items()}
+            for s in x:
+                x[s][:, :p] = prefix[s][:, :p]
+            return step.integrate(cache, x, sigma, dt, prefix=prefix, P=p)
+
+        out = run(P)
+        for s in ref:
+            err = float((out[s] - ref[s]).abs().max())
+            assert err < 5e-5, f"{counts} {s}: integrate vs eager Euler max |diff| {err}"
+            assert torch.equal(out[s][:, :P], prefix[s][:, :P]), f"{s}: prefix not imposed"
+        wrong = run(P - 1)  # the row at P-1 is then integrated, not committed
+        assert max(float((wrong[s] - ref[s]).abs().max()) for s in ref) > 1e-3
+    x = {s: v.clone() for s, v in noise.items()}
+    for bad, what in (({s: v[:, :-1] for s, v in x.items()}, "contiguous fp32"),
+                      ({s: v.double() for s, v in x.items()}, "contiguous fp32"),
+                      ({"manip": x["nav"]}, "streams")):
+        try:
+            step.integrate(cache, bad, sigma, dt)
+        except ValueError as e:
+            assert what in str(e), e
+        else:
+            raise AssertionError(f"integrate accepted bad actions ({what})")
+    try:
+        step.integrate(cache, x, sigma, dt[:-1])
+    except ValueError as e:
+        assert "dt" in str(e), e
+    else:
+        raise AssertionError("integrate accepted a dt of the wrong length")
+
+
+@torch.no_grad()
+def check_sampler() -> None:
+    """The ``fused+cudagraph`` sampler's own loop, less the CUDA graph and inductor (eager
+    encoder / prefill in their place): with ``Blocks(io_kernel=1)`` it runs ``integrate``,
+    with 0 a fused step a call and the update between; both equal the eager sampler, with a
+    committed prefix of 2 and prefix actions given only for those 2 rows."""
+    import dataclasses
+
+    from uniwam_policy.inference import ActionSampler
+    from uniwam_policy.tokenizer import build_tokenizer
+
+    cfg, m, inp, args = _setup()
+    tok = build_tokenizer(cfg.tokenizer).eval()
+    g = torch.Generator().manual_seed(5)
+    B, P = sum(COUNTS.values()), 2
+    frame = torch.rand(B, 3, *cfg.tokenizer.canvas_hw, generator=g) * 2 - 1
+    noise = {s: torch.randn(v.shape, generator=g) for s, v in inp["actions"].items()}
+    prefix = {s: torch.randn(v.shape[0], P, v.shape[2], generator=g) for s, v in noise.items()}
+    call = (COUNTS, frame, inp["text_ids"], inp["text_mask"], inp["state"], inp["state_valid"],
+            noise, prefix, P)
+    ref = ActionSampler(m, tok, 3)(*call)
+    sampler = ActionSampler(m, tok, 3, mode="fused+cudagraph")
+    sampler._encode, sampler._prefill = tok.encode_current, m.prefill  # eager: no inductor
+    sampler._update = lambda x, v, dt: {s: x[s] + dt * v[s].float() for s in x}
+    for io in (1, 0):
+        sampler._step = FusedActionStep(m, dataclasses.replace(Blocks(), io_kernel=io))
+        assert sampler._integrates() == bool(io)
+        out = sampler._run(*call)
+        for s in ref:
+            err = float((out[s] - ref[s]).abs().max())
+            assert err < 5e-5, f"io_kernel={io} {s}: fused sampler vs eager max |diff| {err}"
+            assert torch.equal(out[s][:, :P], prefix[s].float()), f"{s}: prefix not kept"
 
 
 @torch.no_grad()
@@ -277,6 +366,8 @@ CASES = {
     "prefill_gemm": check_prefill_gemm_benchmark,
     "prefill_split": check_prefill_split,
     "euler": check_euler,
+    "integrate": check_integrate,
+    "sampler": check_sampler,
     "time_terms": check_time_terms,
     "errors": check_errors,
 }
