@@ -236,6 +236,21 @@ class ActionSampler:
             return [{} for _ in range(self.steps)]
         return [{"time": t} for t in batched(sigma, counts)]
 
+    def _prefill_on_main(self, args, reserve: int, dev: torch.device):
+        """The prefill on the current stream, recording an event after each layer's K/V, and
+        the side stream for the action steps, ordered after everything enqueued so far (the
+        encoded frame, the noise with its prefix, the sigmas). -> (main, side, cache, events)."""
+        main = torch.cuda.current_stream(dev)
+        if dev not in self._first_streams:
+            # default priority: the highest was no faster (23.70 against 23.60 ms, H200)
+            self._first_streams[dev] = torch.cuda.Stream(dev)
+        first = self._first_streams[dev]
+        first.wait_stream(main)
+        done = [torch.cuda.Event() for _ in self.model.layers]
+        cache = self._prefill(*args, reserve=reserve, ctx_kv=self._ctx_kv,
+                              after_layer=lambda i, k, v: done[i].record(main))
+        return main, first, cache, done
+
     def _prefill_beside_first_step(self, args, reserve: int, x, sigma):
         """The prefill on this stream (and its side stream), and the first Euler step on a
         third stream, each of its layers waiting only for that layer's K/V: the step's small
@@ -244,16 +259,7 @@ class ActionSampler:
         each step's keyword arguments (:meth:`_step_times`, made on the third stream, ahead of
         the prefill's first layer))."""
         a_sig = sigma[0]
-        dev = a_sig.device
-        main = torch.cuda.current_stream(dev)
-        if dev not in self._first_streams:
-            # default priority: the highest was no faster (23.70 against 23.60 ms, H200)
-            self._first_streams[dev] = torch.cuda.Stream(dev)
-        first = self._first_streams[dev]
-        first.wait_stream(main)  # the encoded frame, the noise with its prefix, the sigmas
-        done = [torch.cuda.Event() for _ in self.model.layers]
-        cache = self._prefill(*args, reserve=reserve, ctx_kv=self._ctx_kv,
-                              after_layer=lambda i, k, v: done[i].record(main))
+        main, first, cache, done = self._prefill_on_main(args, reserve, a_sig.device)
         with torch.cuda.stream(first):
             step_kw = self._step_times(sigma, args[0])
             v = self._step(cache, x, a_sig, wait_layer=lambda i: first.wait_event(done[i]),
@@ -264,6 +270,31 @@ class ActionSampler:
         # after the join, and ``first`` allocates again only in the next call, after its
         # wait_stream(main) above has ordered it behind every such read (so do the time terms).
         return cache, v, step_kw
+
+    def _integrates(self) -> bool:
+        """Whether the Euler loop runs as ``FusedActionStep.integrate`` (``Blocks.io_kernel``)."""
+        return self.mode == "fused+cudagraph" and bool(self._step.blocks.io_kernel)
+
+    def _fused_integrate(self, args, x, sigma, dt, prefix, P):
+        """Prefill, then every Euler step through ``FusedActionStep.integrate``: the work
+        between two steps is one kernel. With ``overlap_first_step`` the whole loop runs on the
+        side stream, its first step's layers each waiting only for that layer's K/V (as in
+        :meth:`_prefill_beside_first_step`). x {stream: (B_s, H, dim) fp32}, prefix imposed."""
+        reserve = self.kv_reserve(sigma.shape[2])
+        x = {s: v.contiguous() for s, v in x.items()}
+        pre = {s: v.clone() for s, v in x.items()} if P else None  # x[:, :P] is the prefix
+        if not self.overlap_first_step:
+            cache = self.prefill(*args, reserve=reserve)
+            return self._step.integrate(cache, x, sigma, dt, prefix=pre, P=P)
+        main, first, cache, done = self._prefill_on_main(args, reserve, dt.device)
+        with torch.cuda.stream(first):
+            self._step.integrate(cache, x, sigma, dt, prefix=pre, P=P,
+                                 wait_layer=lambda i: first.wait_event(done[i]))
+        main.wait_stream(first)
+        # x, pre and the cache were made on main and stay referenced past the join; what the
+        # loop allocates on ``first`` (its time terms, the key mask) is freed on its return,
+        # to ``first``'s own pool, whose next user is ordered after it on that stream
+        return x
 
     def kv_reserve(self, H: int) -> int:
         """Action slots the prefill reserves in each layer's K/V for horizon H (0: no static KV)."""
@@ -290,6 +321,8 @@ class ActionSampler:
             for s in x:
                 x[s][:, :P] = prefix[s][:, :P].float()
         sigma, dt = self._sigma_tables(B, Hz, P, lat.device)
+        if self._integrates():  # the fused step's whole loop (arch "mixed": nothing pinned)
+            return self._fused_integrate(args, x, sigma, dt, prefix, P)
         v_first = None
         if self.use_cache and self.overlap_first_step:
             cache, v_first, step_kw = self._prefill_beside_first_step(
