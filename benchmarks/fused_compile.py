@@ -34,7 +34,7 @@ import inference as bench  # noqa: E402  (also makes uniwam_policy importable fr
 from uniwam_policy import fused  # noqa: E402
 
 KERNELS = ("_ln_mod_kernel", "_qkv_kernel", "_attention_kernel", "_matmul_kernel",
-           "_matmul_residual_kernel")
+           "_matmul_residual_kernel", "_io_kernel")
 # the largest dynamic shared memory one block may opt into, bytes (CUDA programming guide)
 SMEM_LIMIT = {90: 232448, 100: 232448, 80: 166912, 89: 101376}
 _DTYPES = {torch.bfloat16: "bf16", torch.float16: "fp16", torch.float32: "fp32",
@@ -65,9 +65,11 @@ def step_case(preset: str) -> tuple:
     return model, cache, noise, torch.full((frame.shape[0], H), 0.5)
 
 
-def record_launches(case: tuple, blocks: fused.Blocks, pdl: bool = True) -> list:
+def record_launches(case: tuple, blocks: fused.Blocks, pdl: bool = True,
+                    integrate_steps: int = 0) -> list:
     """[(jit_fn, grid, args, kwargs)] of one ``FusedActionStep`` call on ``case``
-    (:func:`step_case`), the kernels logged instead of run."""
+    (:func:`step_case`), the kernels logged instead of run; with ``integrate_steps`` > 0,
+    of an ``integrate`` of that many Euler steps (the I/O kernel's launches among them)."""
     if fused.triton is None:
         raise SystemExit("benchmarks/fused_compile.py needs the `triton` package")
     model, cache, noise, sig = case
@@ -78,7 +80,14 @@ def record_launches(case: tuple, blocks: fused.Blocks, pdl: bool = True) -> list
         for k, fn in originals.items():
             setattr(fused, k, _Recorder(fn, log))
         with torch.no_grad():
-            step(cache, noise, sig)
+            if integrate_steps:
+                S = integrate_steps
+                x = {s: v.float().contiguous() for s, v in noise.items()}
+                sigmas = torch.linspace(1.0, 0.0, S + 1)
+                step.integrate(cache, x, sigmas[:-1, None, None].expand(S, *sig.shape),
+                               sigmas.diff())
+            else:
+                step(cache, noise, sig)
     finally:
         for k, fn in originals.items():
             setattr(fused, k, fn)
@@ -202,6 +211,9 @@ def main(argv=None) -> int:
                    help='fused.Blocks fields, e.g. "bn=64,atomic=1" (repeatable; "" = defaults; '
                         'default: "" and "bn=64,atomic=1")')
     p.add_argument("--arch", type=int, default=90, help="compute capability x 10 (90: H100/H200)")
+    p.add_argument("--integrate", type=int, default=2, metavar="STEPS",
+                   help="record an integrate of STEPS Euler steps, its I/O kernels among the "
+                        "launches (0: one step call, no I/O kernel)")
     p.add_argument("--out", default=None, help="JSON path (default: print only)")
     a = p.parse_args(argv)
     import triton
@@ -214,7 +226,7 @@ def main(argv=None) -> int:
     case = step_case(a.preset)
     failed = False
     for spec, bl in zip(specs, blocks, strict=True):
-        rows = compile_launches(record_launches(case, bl), a.arch)
+        rows = compile_launches(record_launches(case, bl, integrate_steps=a.integrate), a.arch)
         problems = check(rows, a.arch)
         failed |= bool(problems)
         out["specs"].append({"blocks": spec, "kernels": rows, "problems": problems})

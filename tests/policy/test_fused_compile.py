@@ -72,3 +72,24 @@ def test_spills_are_reported(fc, case):
     rows = fc.compile_launches(log)
     assert len(rows) == 3 and any(r["spill_bytes"] for r in rows), rows
     assert not fc.check(rows)  # spills are reported, not refused
+
+
+def test_the_io_kernel_compiles_for_sm90(fc, case):
+    """An ``integrate`` of 2 steps: each step's layer without its first LayerNorm (the I/O
+    kernel makes it), and 3 I/O launches (encode; decode + encode; decode), one program per
+    token row. Its decode + encode variant holds two 32 x 1024 weight tiles and spills 36
+    bytes (recorded, not refused: ptxas puts them in L1)."""
+    from uniwam_policy.fused import Blocks
+
+    log = fc.record_launches(case, Blocks(bn=64, atomic=1), integrate_steps=2)
+    names = [fn.fn.__name__ for fn, *_ in log]
+    assert names.count("_io_kernel") == 3 and len(log) == 2 * 10 + 3, names
+    assert names[0] == "_io_kernel" and names[-1] == "_io_kernel"
+    rows = fc.compile_launches([launch for launch in log if launch[0].fn.__name__ == "_io_kernel"])
+    assert fc.check(rows) == []
+    assert {(r["constexprs"]["DECODE"], r["constexprs"]["ENCODE"]) for r in rows} == {
+        (False, True), (True, True), (True, False)}
+    for r in rows:
+        assert r["grid"] == [64] and r["regs"] <= 255, r
+        assert r["spill_bytes"] <= (64 if r["constexprs"]["DECODE"] and r["constexprs"]["ENCODE"]
+                                    else 0), r
