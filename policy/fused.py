@@ -131,9 +131,8 @@ class Blocks:
     # between two steps (output norm, heads, update, prefix, encoders, layer 0's first
     # LayerNorm) one kernel; 0: a step a call, that work compiled by inductor (~11 kernels)
     io_kernel: int = 1
-    # the between-steps kernel's warps: at 8, its programs hold a head's and an encoder's
-    # 32 x 1024 weight tiles (paper preset) in 255 registers and spill 36 bytes; at 16 the
-    # cap of 128 registers spills 88 (benchmarks/fused_compile.py)
+    # the between-steps kernel's warps (at 8 its programs hold a head's and an encoder's 32 x
+    # 1024 weight tiles, paper preset, in 254 registers without spilling)
     io_warps: int = 8
 
     @classmethod
@@ -487,9 +486,9 @@ if triton is not None:
             b_head = _vec(hb_ptr, n, nn)
             o_sh = _vec(omod_ptr, d, dd)
             o_sc = _vec(omod_ptr + D, d, dd)
-        if ENCODE:
-            w_enc = tl.load(ew_ptr + d[:, None] * N + n[None, :],
-                            mask=dd[:, None] & nn[None, :], other=0.0)  # (BD, BN)
+        if ENCODE:  # the encoder's weight transposed, (N, D): d across the lanes, as the head's
+            w_enc = tl.load(ew_ptr + n[:, None] * D + d[None, :],
+                            mask=nn[:, None] & dd[None, :], other=0.0)  # (BN, BD)
             b_enc = _vec(eb_ptr, d, dd)
             pos = _vec(pos_ptr + j * D, d, dd)
         _enter(PDL)
@@ -510,7 +509,7 @@ if triton is not None:
             tl.store(act_ptr + n, a, mask=nn)
         if ENCODE:  # encoder + position -> the fp32 residual row, then layer 0's first LN
             ab = a.to(wdt).to(tl.float32)
-            xe = (tl.sum(w_enc.to(tl.float32) * ab[None, :], 1) + b_enc).to(wdt).to(tl.float32)
+            xe = (tl.sum(w_enc.to(tl.float32) * ab[:, None], 0) + b_enc).to(wdt).to(tl.float32)
             xe = (xe + pos).to(wdt).to(tl.float32)
             tl.store(x_ptr + m * D + d, xe, mask=dd)
             xc = tl.where(dd, xe - tl.sum(xe, 0) / D, 0.0)
@@ -829,30 +828,27 @@ class FusedActionStep:
         return self._outputs(x, emb_a, counts)
 
     # --- the sampler's loop ------------------------------------------------------------------
-    def _io(self, x, ws, acts: list, pres: list, counts, dt, emb, mod, P: int) -> None:
+    def _io(self, x, ws, sets: list, B0: int, Na: int, dt, emb, mod, P: int) -> None:
         """One launch of ``_io_kernel``: DECODE where ``emb`` (the step just run's time
-        embedding) is given, ENCODE where ``mod`` (the next step's modulation) is."""
+        embedding) is given, ENCODE where ``mod`` (the next step's modulation) is. ``sets``:
+        per stream in pack order, (head weight, head bias, encoder weight transposed (N, D),
+        encoder bias, fp32 actions, fp32 prefix); B0 the first stream's rows, Na the tokens a
+        row."""
         model = self.model
-        streams = [s for s in pack_order() if counts.get(s, 0)]
-        hw = [model.action_head[s] for s in streams]
-        ew = [model.action_enc[s] for s in streams]
-        if len(streams) == 1:  # rows b >= B0 do not exist: the second set is never read
-            hw, ew, acts, pres = hw * 2, ew * 2, acts * 2, pres * 2
+        if len(sets) == 1:  # rows b >= B0 do not exist: the second set is never read
+            sets = sets * 2
         n1 = model.layers[0].action.norm1
         w1 = getattr(n1, "weight", None)
         M, D = x.shape
-        Na = M // sum(counts.values())
         anchor = x if mod is None else mod
         _io_kernel[(M,)](
             x, x if emb is None else emb, model.action_out_mod, model.action_out_norm.eps,
-            hw[0].weight, hw[0].bias, ew[0].weight, ew[0].bias,
-            hw[1].weight, hw[1].bias, ew[1].weight, ew[1].bias, model.action_pos,
-            acts[0], acts[1], pres[0], pres[1], dt, anchor, anchor.stride(0),
-            model.layers[0].action.modulation, x if w1 is None else w1,
-            x if w1 is None else n1.bias, n1.eps, ws.h, counts.get(streams[0], 0),
-            hw[0].weight.shape[0], hw[1].weight.shape[0], Na, P, D,
+            *sets[0][:4], *sets[1][:4], model.action_pos, sets[0][4], sets[1][4], sets[0][5],
+            sets[1][5], dt, anchor, anchor.stride(0), model.layers[0].action.modulation,
+            x if w1 is None else w1, x if w1 is None else n1.bias, n1.eps, ws.h, B0,
+            sets[0][0].shape[0], sets[1][0].shape[0], Na, P, D,
             DECODE=emb is not None, ENCODE=mod is not None, AFFINE=w1 is not None,
-            BD=_pow2(D), BN=_pow2(max(h.weight.shape[0] for h in hw)),
+            BD=_pow2(D), BN=_pow2(max(t[0].shape[0] for t in sets)),
             num_warps=self.blocks.io_warps, **self._launch)
 
     @torch.no_grad()
@@ -868,14 +864,14 @@ class FusedActionStep:
         fp32, sigma_{i+1} - sigma_i; prefix {stream: (B_s, H, dim_s)} committed actions, of
         which the first P are re-imposed after every step. ``wait_layer`` as in
         :meth:`__call__`, for the first step."""
-        counts = cache.counts
+        model, counts = self.model, cache.counts
         streams = [s for s in pack_order() if counts.get(s, 0)]
         if sorted(streams) != sorted(x):
             raise ValueError(f"actions for streams {sorted(x)}, the cache has rows of "
                              f"{sorted(streams)}")
         for s in streams:
             t = x[s]
-            want = (counts[s], sigma.shape[2], self.model.action_enc[s].weight.shape[1])
+            want = (counts[s], sigma.shape[2], model.action_enc[s].weight.shape[1])
             if tuple(t.shape) != want or t.dtype != torch.float32 or not t.is_contiguous():
                 raise ValueError(f"x[{s!r}] must be contiguous fp32 of shape {want}, got "
                                  f"{t.dtype} {tuple(t.shape)} (contiguous: {t.is_contiguous()})")
@@ -887,10 +883,14 @@ class FusedActionStep:
         terms = self.time_terms(sigma, counts)  # read no cache: before the wait
         B, Na, D = terms[0][0].shape
         self._check_cache(cache, Na)
-        acts = [x[s] for s in streams]
-        pres = [prefix[s].to(torch.float32).contiguous() for s in streams] if P else acts
+        # the encoders' weights transposed once a call (a copy kernel each, ahead of the wait):
+        # the kernel then reads them along d, as the heads', instead of 26 / 9-wide rows
+        sets = [(model.action_head[s].weight, model.action_head[s].bias,
+                 model.action_enc[s].weight.t().contiguous(), model.action_enc[s].bias, x[s],
+                 prefix[s].to(torch.float32).contiguous() if P else x[s]) for s in streams]
+        B0 = counts[streams[0]]
         ws = self._workspace(B * Na, terms[0][0].dtype, dt.device)
-        self._io(ws.x, ws, acts, pres, counts, dt, None, terms[0][1], P)
+        self._io(ws.x, ws, sets, B0, Na, dt, None, terms[0][1], P)
         if wait_layer is not None:
             wait_layer(0)
         kmask = (cache.ctx_mask.reshape(B, -1).to(torch.int8) if cache.ck[0] is not None
@@ -899,6 +899,6 @@ class FusedActionStep:
         for i, (emb, mod) in enumerate(terms):
             self._layers(cache, ws.x, mod, kmask, ws, B, Na, wait_layer if i == 0 else None,
                          first_ln=False)
-            self._io(ws.x, ws, acts, pres, counts, dt[i:], emb,
-                     terms[i + 1][1] if i + 1 < S else None, P)
+            self._io(ws.x, ws, sets, B0, Na, dt[i:], emb, terms[i + 1][1] if i + 1 < S else None,
+                     P)
         return x

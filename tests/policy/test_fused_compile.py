@@ -77,8 +77,8 @@ def test_spills_are_reported(fc, case):
 def test_the_io_kernel_compiles_for_sm90(fc, case):
     """An ``integrate`` of 2 steps: each step's layer without its first LayerNorm (the I/O
     kernel makes it), and 3 I/O launches (encode; decode + encode; decode), one program per
-    token row. Its decode + encode variant holds two 32 x 1024 weight tiles and spills 36
-    bytes (recorded, not refused: ptxas puts them in L1)."""
+    token row, in registers: the decode + encode variant holds two 32 x 1024 weight tiles
+    (with the encoder's read untransposed, 26-wide rows, it spilled 36 bytes)."""
     from uniwam_policy.fused import Blocks
 
     log = fc.record_launches(case, Blocks(bn=64, atomic=1), integrate_steps=2)
@@ -90,6 +90,4 @@ def test_the_io_kernel_compiles_for_sm90(fc, case):
     assert {(r["constexprs"]["DECODE"], r["constexprs"]["ENCODE"]) for r in rows} == {
         (False, True), (True, True), (True, False)}
     for r in rows:
-        assert r["grid"] == [64] and r["regs"] <= 255, r
-        assert r["spill_bytes"] <= (64 if r["constexprs"]["DECODE"] and r["constexprs"]["ENCODE"]
-                                    else 0), r
+        assert r["grid"] == [64] and r["regs"] <= 255 and r["spill_bytes"] == 0, r
