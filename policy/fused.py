@@ -61,12 +61,23 @@ QKV row tiles of 32 (1.86 ms), more K splits (``target_ctas`` 192 / 256: 1.81-1.
 64 (1.75), 3 GEMM stages (1.71), and QKV column tiles across heads with the q/k RMSNorm moved
 into the attention kernel (1.63-1.74 ms; code at c7e4a1f).
 
-The step's input / output work around the layers (action encoders, time MLP, output norm and
-heads) runs compiled. The encoders and heads, 9 or 26 features wide, are fp32 multiply-sums
-(``narrow_linear``: cuBLAS took unaligned kernels for them), and the sampler makes every step's
-time terms in one pass (``time_terms``): a step 1.596 -> 1.570 ms, a call 23.17 -> 22.90 ms and
-then 22.88 -> 22.64 ms (H100, each pair on one machine; ``benchmarks/results/
-step_gemm_race_2026-12-22.json`` runs 8-9).
+A step called alone (``__call__``; ``io_kernel=0`` in the sampler) runs its input / output
+work around the layers (action encoders, time MLP, output norm and heads) compiled. The
+encoders and heads, 9 or 26 features wide, are fp32 multiply-sums (``narrow_linear``: cuBLAS
+took unaligned kernels for them), and the sampler makes every step's time terms in one pass
+(``time_terms``): a step 1.596 -> 1.570 ms, a call 23.17 -> 22.90 ms and then 22.88 -> 22.64
+ms (H100, each pair on one machine; ``benchmarks/results/step_gemm_race_2026-12-22.json`` runs
+8-9).
+
+Between two Euler steps (``integrate``, the sampler's loop; ``Blocks.io_kernel=1``, the
+default) the output LayerNorm with its adaLN, both heads, ``x += dt * v``, the committed prefix,
+both encoders with the positions, and the next step's first LayerNorm are one kernel (one
+program per token row) in place of about 11 (inductor's, cuBLAS's); the encoders' weights are
+read transposed, along the 1024 model dims as the heads' are (one copy a call): read as stored,
+26 / 9-wide rows, the kernel spent 1312 warp shuffles a thread, spilled 36 bytes and gained
+nothing (21.94 against 21.85 ms a call, ``bn=64,atomic=1``). Transposed: 21.97-22.05 against 22.20-22.24 ms, the
+deterministic split-K 24.76-24.87 against 24.86-24.99, ``paper-noax`` 17.39-17.60 against
+17.57-17.72 (H100, ``benchmarks/results/io_kernel_2026-12-24.json`` runs 2-3, one machine).
 
 A first version fused each LayerNorm into the next GEMM's prologue (8 kernels a layer). It was
 slower (3.3 ms a step): every GEMM program re-read the fp32 rows and both modulation rows of

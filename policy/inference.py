@@ -39,6 +39,12 @@ Euler step runs on a third stream beside the prefill, each of its layers waiting
 layer's K/V. Measured on an H200 (2026-12-22, ``benchmarks/results/fused_overlap_2026-12-22.json``):
 the paper call from 24.36 to 23.60 ms; on an H100 from 27.12 to 26.49 ms. In the compiled
 static-KV modes the Euler update is compiled too (one kernel a step; 0.1 ms a call on an H200).
+In ``fused+cudagraph`` the whole loop is ``FusedActionStep.integrate`` (``Blocks.io_kernel``, on
+by default): the work between two steps (heads, update, prefix, encoders, the next step's first
+LayerNorm) is one kernel, and with ``overlap_first_step`` all ten steps run on the side stream,
+the first one's layers each waiting for its K/V. Measured on an H100 (2026-12-24,
+``benchmarks/results/io_kernel_2026-12-24.json``): the paper call with ``[bn=64,atomic=1]``
+22.20-22.24 -> 21.97-22.05 ms, with the defaults 24.86-24.99 -> 24.76-24.87 ms.
 
 Static KV (``static_kv=True``, implied by the last five modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
