@@ -72,12 +72,13 @@ ms (H100, each pair on one machine; ``benchmarks/results/step_gemm_race_2026-12-
 Between two Euler steps (``integrate``, the sampler's loop; ``Blocks.io_kernel=1``, the
 default) the output LayerNorm with its adaLN, both heads, ``x += dt * v``, the committed prefix,
 both encoders with the positions, and the next step's first LayerNorm are one kernel (one
-program per token row) in place of about 11 (inductor's, cuBLAS's); the encoders' weights are
-read transposed, along the 1024 model dims as the heads' are (one copy a call): read as stored,
-26 / 9-wide rows, the kernel spent 1312 warp shuffles a thread, spilled 36 bytes and gained
-nothing (21.94 against 21.85 ms a call, ``bn=64,atomic=1``). Transposed: 21.97-22.05 against 22.20-22.24 ms, the
-deterministic split-K 24.76-24.87 against 24.86-24.99, ``paper-noax`` 17.39-17.60 against
-17.57-17.72 (H100, ``benchmarks/results/io_kernel_2026-12-24.json`` runs 2-3, one machine).
+program per token row) in place of about 11 compiled by inductor. It reads the encoders'
+weights transposed (one copy a call), along the 1024 model dims as it reads the heads': read as
+stored, in 26- / 9-wide rows, its PTX held 1312 warp shuffles, it spilled 36 bytes and gained
+nothing (21.94 against 21.85 ms a call, ``bn=64,atomic=1``). Transposed (304 shuffles, no
+spills): 21.97-22.05 against 22.20-22.24 ms, the deterministic split-K 24.76-24.87 against
+24.86-24.99, ``paper-noax`` 17.39-17.60 against 17.57-17.72 (H100,
+``benchmarks/results/io_kernel_2026-12-24.json`` runs 2-3, one machine).
 
 A first version fused each LayerNorm into the next GEMM's prologue (8 kernels a layer). It was
 slower (3.3 ms a step): every GEMM program re-read the fp32 rows and both modulation rows of
