@@ -66,10 +66,12 @@ def step_case(preset: str) -> tuple:
 
 
 def record_launches(case: tuple, blocks: fused.Blocks, pdl: bool = True,
-                    integrate_steps: int = 0) -> list:
+                    integrate_steps: int = 0, beside: bool = False) -> list:
     """[(jit_fn, grid, args, kwargs)] of one ``FusedActionStep`` call on ``case``
     (:func:`step_case`), the kernels logged instead of run; with ``integrate_steps`` > 0,
-    of an ``integrate`` of that many Euler steps (the I/O kernel's launches among them)."""
+    of an ``integrate`` of that many Euler steps (the I/O kernel's launches among them).
+    ``beside``: with a ``wait_layer`` hook, as the sampler runs it beside the prefill (the
+    first step then takes the ``Blocks.first_ctas`` launch shapes)."""
     if fused.triton is None:
         raise SystemExit("benchmarks/fused_compile.py needs the `triton` package")
     model, cache, noise, sig = case
@@ -85,7 +87,7 @@ def record_launches(case: tuple, blocks: fused.Blocks, pdl: bool = True,
                 x = {s: v.float().contiguous() for s, v in noise.items()}
                 sigmas = torch.linspace(1.0, 0.0, S + 1)
                 step.integrate(cache, x, sigmas[:-1, None, None].expand(S, *sig.shape),
-                               sigmas.diff())
+                               sigmas.diff(), wait_layer=(lambda i: None) if beside else None)
             else:
                 step(cache, noise, sig)
     finally:
@@ -226,7 +228,8 @@ def main(argv=None) -> int:
     case = step_case(a.preset)
     failed = False
     for spec, bl in zip(specs, blocks, strict=True):
-        rows = compile_launches(record_launches(case, bl, integrate_steps=a.integrate), a.arch)
+        rows = compile_launches(record_launches(case, bl, integrate_steps=a.integrate,
+                                                beside=a.integrate > 0), a.arch)
         problems = check(rows, a.arch)
         failed |= bool(problems)
         out["specs"].append({"blocks": spec, "kernels": rows, "problems": problems})
