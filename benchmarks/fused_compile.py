@@ -66,12 +66,10 @@ def step_case(preset: str) -> tuple:
 
 
 def record_launches(case: tuple, blocks: fused.Blocks, pdl: bool = True,
-                    integrate_steps: int = 0, beside: bool = False) -> list:
+                    integrate_steps: int = 0) -> list:
     """[(jit_fn, grid, args, kwargs)] of one ``FusedActionStep`` call on ``case``
     (:func:`step_case`), the kernels logged instead of run; with ``integrate_steps`` > 0,
-    of an ``integrate`` of that many Euler steps (the I/O kernel's launches among them).
-    ``beside``: with a ``wait_layer`` hook, as the sampler runs it beside the prefill (the
-    first step then takes the ``Blocks.first_ctas`` launch shapes)."""
+    of an ``integrate`` of that many Euler steps (the I/O kernel's launches among them)."""
     if fused.triton is None:
         raise SystemExit("benchmarks/fused_compile.py needs the `triton` package")
     model, cache, noise, sig = case
@@ -87,7 +85,7 @@ def record_launches(case: tuple, blocks: fused.Blocks, pdl: bool = True,
                 x = {s: v.float().contiguous() for s, v in noise.items()}
                 sigmas = torch.linspace(1.0, 0.0, S + 1)
                 step.integrate(cache, x, sigmas[:-1, None, None].expand(S, *sig.shape),
-                               sigmas.diff(), wait_layer=(lambda i: None) if beside else None)
+                               sigmas.diff())
             else:
                 step(cache, noise, sig)
     finally:
@@ -228,8 +226,7 @@ def main(argv=None) -> int:
     case = step_case(a.preset)
     failed = False
     for spec, bl in zip(specs, blocks, strict=True):
-        rows = compile_launches(record_launches(case, bl, integrate_steps=a.integrate,
-                                                beside=a.integrate > 0), a.arch)
+        rows = compile_launches(record_launches(case, bl, integrate_steps=a.integrate), a.arch)
         problems = check(rows, a.arch)
         failed |= bool(problems)
         out["specs"].append({"blocks": spec, "kernels": rows, "problems": problems})

@@ -146,11 +146,6 @@ class Blocks:
     # the between-steps kernel's warps (at 8 its programs hold a head's and an encoder's 32 x
     # 1024 weight tiles, paper preset, in 254 registers without spilling)
     io_warps: int = 8
-    # the first Euler step beside the prefill (``integrate`` with ``wait_layer``): its split-K
-    # GEMMs split to about this many programs and its cross-q / FFN-up GEMMs take ``bn``
-    # columns, not ``wide_bn``, so it holds fewer SMs the prefill's GEMMs want; it has time to
-    # spare, each of its layers waiting for the prefill's (0: as the other steps)
-    first_ctas: int = 0
 
     @classmethod
     def from_spec(cls, spec: str) -> Blocks:
@@ -177,8 +172,6 @@ class Blocks:
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
                                  f"{getattr(self, name)}")
-        if self.first_ctas < 0:
-            raise ValueError(f"Blocks.first_ctas must be >= 0, got {self.first_ctas}")
         if (self.target_ctas < 1 or self.num_warps < 1 or self.num_stages < 1
                 or self.attn_stages < 1 or self.attn_warps < 1 or self.ln_warps < 1
                 or self.io_warps < 1):
@@ -674,46 +667,40 @@ class FusedActionStep:
                                           linear=narrow_linear)
 
     # --- launch shapes ----------------------------------------------------------------------
-    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool, bm: int = 0,
-               ctas: int = 0) -> _Launch:
+    def _shape(self, M: int, N: int, K: int, bn: int, split_k: bool,
+               bm: int = 0) -> _Launch:
         """Tiles of (M, N) of ``bm`` (0: Blocks.bm; at most pow2(M)) x ``bn``; ``split_k``: and
-        K splits until tiles x splits reaches at most ``ctas`` (0: ``target_ctas``)."""
+        K splits until tiles x splits reaches at most ``target_ctas``."""
         bl = self.blocks
         bm = min(bm or bl.bm, _pow2(M))
         tiles = triton.cdiv(N, bn) * triton.cdiv(M, bm)
-        ctas = ctas or bl.target_ctas
-        split = max(1, min(ctas // tiles, triton.cdiv(K, bl.bk))) if split_k else 1
+        split = max(1, min(bl.target_ctas // tiles, triton.cdiv(K, bl.bk))) if split_k else 1
         k_split = triton.cdiv(triton.cdiv(K, split), bl.bk) * bl.bk
         return _Launch(triton.cdiv(N, bn), triton.cdiv(M, bm), triton.cdiv(K, k_split), k_split,
                        N, bm, bn)
 
-    def _plan(self, M: int, first: bool = False) -> dict[str, _Launch]:
+    def _plan(self, M: int) -> dict[str, _Launch]:
         """Launch shape of each GEMM of a layer at M token rows: the three whose epilogue adds
-        into the residual stream split K (their 1,024 outputs alone give too few tiles).
-        ``first``: the first step's beside the prefill (``Blocks.first_ctas``)."""
-        bl = self.blocks
-        first = first and bool(bl.first_ctas)
-        if (M, first) not in self._plans:
-            m = self.m
+        into the residual stream split K (their 1,024 outputs alone give too few tiles)."""
+        if M not in self._plans:
+            m, bl = self.m, self.blocks
             A, D, F = m.heads * m.head_dim, m.action_dim, m.action_ffn
-            wide, ctas = (bl.bn, bl.first_ctas) if first else (bl.wide_bn or bl.bn, 0)
-            self._plans[(M, first)] = {
+            self._plans[M] = {
                 # one program per head of q, k and v: tiles of pow2(head_dim) columns each
                 "qkv": self._shape(M, 3 * m.heads * _pow2(m.head_dim), D, _pow2(m.head_dim),
                                    False, bl.qkv_bm),
-                "cq": self._shape(M, A, D, wide, False),
-                "up": self._shape(M, F, D, wide, False),
-                "o": self._shape(M, D, A, bl.bn, True, ctas=ctas),
-                "co": self._shape(M, D, A, bl.bn, True, ctas=ctas),
-                "down": self._shape(M, D, F, bl.bn, True, ctas=ctas),
+                "cq": self._shape(M, A, D, bl.wide_bn or bl.bn, False),
+                "up": self._shape(M, F, D, bl.wide_bn or bl.bn, False),
+                "o": self._shape(M, D, A, bl.bn, True),
+                "co": self._shape(M, D, A, bl.bn, True),
+                "down": self._shape(M, D, F, bl.bn, True),
             }
-        return self._plans[(M, first)]
+        return self._plans[M]
 
     def _workspace(self, M: int, dtype: torch.dtype, dev: torch.device) -> _Workspace:
         key = (M, dtype, str(dev))
         if key not in self._ws:
-            split = [s for first in (False, True) for s in self._plan(M, first).values()
-                     if s.split > 1]
+            split = [s for s in self._plan(M).values() if s.split > 1]
             floats = max([s.split * s.cols for s in split], default=1)
             tiles = max([s.n_tiles * s.m_tiles for s in split], default=1)
             self._ws[key] = _Workspace(M, self.m, dtype, dev, floats, tiles)
@@ -800,11 +787,10 @@ class FusedActionStep:
             raise ValueError("FusedActionStep needs KV caches with a unit stride in the head dim")
 
     def _layers(self, cache, x, mod, kmask, ws, B: int, Na: int, wait_layer=None,
-                first_ln: bool = True, first: bool = False) -> None:
+                first_ln: bool = True) -> None:
         """Every action layer on the fp32 residual stream x (M, D), in place. ``first_ln``
-        False: ws.h already holds layer 0's first LayerNorm (``integrate``'s I/O kernel).
-        ``first``: launched as the first step beside the prefill (``Blocks.first_ctas``)."""
-        plan, n_ctx = self._plan(x.shape[0], first), cache.n_ctx
+        False: ws.h already holds layer 0's first LayerNorm (``integrate``'s I/O kernel)."""
+        plan, n_ctx = self._plan(x.shape[0]), cache.n_ctx
         for i, layer in enumerate(self.model.layers):
             if wait_layer is not None and i:
                 wait_layer(i)
@@ -850,7 +836,7 @@ class FusedActionStep:
                              f"{x.shape[0]}")
         self._check_cache(cache, Na)
         ws = self._workspace(B * Na, emb_a.dtype, x.device)
-        self._layers(cache, x, mod, kmask, ws, B, Na, wait_layer, first=wait_layer is not None)
+        self._layers(cache, x, mod, kmask, ws, B, Na, wait_layer)
         return self._outputs(x, emb_a, counts)
 
     # --- the sampler's loop ------------------------------------------------------------------
@@ -923,9 +909,8 @@ class FusedActionStep:
                  else None)
         S = len(terms)
         for i, (emb, mod) in enumerate(terms):
-            beside = i == 0 and wait_layer is not None  # the prefill still running
-            self._layers(cache, ws.x, mod, kmask, ws, B, Na, wait_layer if beside else None,
-                         first_ln=False, first=beside)
+            self._layers(cache, ws.x, mod, kmask, ws, B, Na, wait_layer if i == 0 else None,
+                         first_ln=False)
             self._io(ws.x, ws, sets, B0, Na, dt[i:], emb, terms[i + 1][1] if i + 1 < S else None,
                      P)
         return x

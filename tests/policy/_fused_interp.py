@@ -189,37 +189,6 @@ def check_integrate() -> None:
 
 
 @torch.no_grad()
-def check_first_ctas() -> None:
-    """``Blocks.first_ctas``: the first step of an ``integrate`` with a ``wait_layer`` hook
-    (beside the prefill) launches its split-K GEMMs in fewer splits and its cross-q / FFN-up
-    GEMMs in ``bn`` columns; the loop's result is the same as with one plan for all steps."""
-    from uniwam_policy.flow import inference_sigmas
-
-    cfg, m, inp, args = _setup(ONE)
-    H, S = cfg.model.horizon, 2
-    cache = m.prefill(**args, reserve=H)
-    sig = [float(v) for v in inference_sigmas(S, cfg.train.sigma_k)]
-    B = sum(COUNTS.values())
-    sigma = torch.tensor(sig[:-1])[:, None, None].expand(S, B, H).clone()
-    dt = torch.tensor([b - a for a, b in zip(sig[:-1], sig[1:], strict=True)])
-    noise = {s: torch.randn_like(v) for s, v in inp["actions"].items()}
-    tiles = {"bk": 16, "bn": 16, "wide_bn": 32}
-    plain, first = FusedActionStep(m, Blocks(**tiles)), FusedActionStep(m, Blocks(**tiles,
-                                                                                 first_ctas=2))
-    M = B * H
-    assert first._plan(M, True)["o"].split == 1 < first._plan(M)["o"].split
-    assert first._plan(M, True)["up"].bn == 16 != first._plan(M)["up"].bn
-    calls = []
-    a = plain.integrate(cache, {s: v.clone() for s, v in noise.items()}, sigma, dt)
-    b = first.integrate(cache, {s: v.clone() for s, v in noise.items()}, sigma, dt,
-                        wait_layer=calls.append)
-    assert calls == list(range(len(m.layers))), calls
-    for s in a:
-        err = float((a[s] - b[s]).abs().max())
-        assert err < 5e-5, f"{s}: first-step plan vs one plan max |diff| {err}"
-
-
-@torch.no_grad()
 def check_sampler() -> None:
     """The ``fused+cudagraph`` sampler's own loop, less the CUDA graph and inductor (eager
     encoder / prefill in their place): with ``Blocks(io_kernel=1)`` it runs ``integrate``,
@@ -398,7 +367,6 @@ CASES = {
     "prefill_split": check_prefill_split,
     "euler": check_euler,
     "integrate": check_integrate,
-    "first_ctas": check_first_ctas,
     "sampler": check_sampler,
     "time_terms": check_time_terms,
     "errors": check_errors,

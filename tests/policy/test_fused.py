@@ -36,12 +36,12 @@ def test_fused_step_matches_the_model():
     may read layer i's cache only after its ``wait_layer(i)`` hook, benchmarks/prefill_gemm.py's
     hand launch of the GEMM kernel, the two-stream prefill's head-split kernel against the
     model's prefill, a 3-step Euler loop with a committed prefix, the same loop as
-    ``integrate`` (its I/O kernel between steps) for two streams and one, its first step beside
-    the prefill in fewer GEMM programs, the fused sampler's loop with and without that kernel, steps given batched time terms, and the errors for what the kernels do not support."""
+    ``integrate`` (its I/O kernel between steps) for two streams and one, the fused sampler's
+    loop with and without that kernel, steps given batched time terms, and the errors for what the kernels do not support."""
     cases = ("default", "one_split", "row_tiles", "atomic", "atomic_splits", "preload",
              "preload_det", "preload_plain", "gemm_tiles", "no_preload", "hd24", "plain",
              "attn_q_blocks", "wait_layer", "prefill_gemm", "prefill_split", "euler", "integrate",
-             "first_ctas", "sampler", "time_terms", "errors")
+             "sampler", "time_terms", "errors")
     r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.split() == [w for c in cases for w in ("ok", c)], r.stdout
