@@ -35,7 +35,10 @@ LayerNorm but the first in the tail of the residual GEMM before it, the last pro
 waiting on a counter for the rest and then normalizing a row each (3 kernels fewer a layer, at
 7f86c95): 1.745 against 1.552 ms a step, 24.58 against 22.49-22.58 ms a call (H100, run 1 of
 ``attention_q_blocks_2026-12-22.json``), since the wait (a release fence, a counter round trip,
-the poll) costs more than the kernel boundary it replaces.
+the poll) costs more than the kernel boundary it replaces. The first Euler step beside the
+prefill with its split-K GEMMs in 16-64 programs and its cross-q / FFN-up GEMMs in ``bn``
+columns, to hold fewer SMs the prefill's GEMMs want (183694c): 22.45-22.51 against 22.47-22.62
+ms a call (H100, ``io_kernel_2026-12-24.json`` run 4).
 
 Loads before the PDL wait (``Blocks.kv_preload``, ``pre_epi``): with programmatic dependent
 launch a kernel's programs are resident while the kernel before still runs, so what they read
