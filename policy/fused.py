@@ -191,6 +191,12 @@ def narrow_linear(lin: torch.nn.Linear, x: torch.Tensor) -> torch.Tensor:
     return (y + lin.bias.to(torch.float32)).to(lin.weight.dtype)
 
 
+def _key_mask(ctx_mask: torch.Tensor, B: int, cross: bool) -> torch.Tensor | None:
+    """The cross-attention's key mask as the kernels read it: (B, Lc) int8, or None without
+    cross-attention (``cross`` False)."""
+    return ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
+
+
 def _pow2(n: int, lo: int = 16) -> int:
     return max(lo, 1 << (int(n) - 1).bit_length())
 
@@ -660,8 +666,7 @@ class FusedActionStep:
         xa = self.model._encode_actions(actions, counts, linear=narrow_linear)  # (B, Na, D)
         B, Na, D = xa.shape
         x = xa.reshape(B * Na, D).to(torch.float32, copy=True)
-        kmask = ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
-        return x, kmask
+        return x, _key_mask(ctx_mask, B, cross)
 
     def _step_outputs(self, x, emb_a, counts):
         """x (M, D) fp32 after the last layer -> {stream: velocity (B_s, H, dim_s)}."""
@@ -908,8 +913,7 @@ class FusedActionStep:
         self._io(ws.x, ws, sets, B0, Na, dt, None, terms[0][1], P)
         if wait_layer is not None:
             wait_layer(0)
-        kmask = (cache.ctx_mask.reshape(B, -1).to(torch.int8) if cache.ck[0] is not None
-                 else None)
+        kmask = _key_mask(cache.ctx_mask, B, cache.ck[0] is not None)
         S = len(terms)
         for i, (emb, mod) in enumerate(terms):
             self._layers(cache, ws.x, mod, kmask, ws, B, Na, wait_layer if i == 0 else None,
