@@ -58,9 +58,9 @@ class KnockedStep(FusedActionStep):
             _empty_kernel[(1,) if how == "empty1" else grid](num_warps=4, **self._launch)
         return True
 
-    def _ln(self, x, *a):
+    def _ln(self, x, *a, **kw):
         if not self._knocked("ln", (x.shape[0],)):
-            super()._ln(x, *a)
+            super()._ln(x, *a, **kw)
 
     def _qkv(self, ex, a, ws, kc, vc, n_ctx, Na, shape):
         if not self._knocked("qkv", (shape.n_tiles, shape.m_tiles)):

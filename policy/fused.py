@@ -128,7 +128,10 @@ class Blocks:
     target_ctas: int = 128
     num_warps: int = 4
     num_stages: int = 4
-    atomic: int = 0  # 1: split-K sums by fp32 atomics (faster, not bitwise repeatable)
+    # split-K sums: 0 fp32 partials summed in split order by the last split to arrive; 1 fp32
+    # atomics into the residual (faster, not bitwise repeatable); 2 fixed-point int64 atomics,
+    # folded into the residual by the next kernel that reads it (order-free, so repeatable)
+    atomic: int = 0
     # Loads before the PDL wait, of operands no kernel of the step writes, issued while the
     # kernel before still runs: ``kv_preload`` context key / value blocks of each attention
     # program; ``pre_epi`` 1: each GEMM's epilogue operands (bias, adaLN gate, q/k norm weights).
@@ -170,7 +173,7 @@ class Blocks:
                 continue
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
+        for name, valid in (("atomic", (0, 1, 2)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
                             ("io_kernel", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
@@ -197,11 +200,21 @@ def _key_mask(ctx_mask: torch.Tensor, B: int, cross: bool) -> torch.Tensor | Non
     return ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
 
 
+# Fixed point of the int64 split-K sums (Blocks.atomic=2): units of 2^-28 (3.7e-9), and a
+# split's part is added so only while |part| < 2^22 (4.2e6), so that even 2^12 splits' sum
+# stays inside int64; a part past that (or inf / NaN) goes into the fp32 residual by an fp32
+# atomic instead, correct but no longer order-free.
+FIX_SCALE = 2.0 ** 28
+FIX_RANGE = 2.0 ** 22
+
+
 def _pow2(n: int, lo: int = 16) -> int:
     return max(lo, 1 << (int(n) - 1).bit_length())
 
 
 if triton is not None:
+    _FIX_SCALE = tl.constexpr(FIX_SCALE)
+    _FIX_RANGE = tl.constexpr(FIX_RANGE)
 
     @triton.jit
     def _enter(PDL: tl.constexpr):
@@ -232,16 +245,33 @@ if triton is not None:
         return tot, last
 
     @triton.jit
-    def _ln_mod_kernel(x_ptr, stride_xm, mod_ptr, stride_modm, modp_ptr, lnw_ptr, lnb_ptr,
-                       out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
-                       AFFINE: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr):
+    def _fold_row(x_ptr, fix_ptr, m, k, kk, K):
+        """Row m of the fp32 residual x (M, K) with the int64 fixed-point sums of the split-K
+        GEMMs since (fix (M, K), Blocks.atomic=2) added in, written back; fix's row is zeroed
+        for the next GEMM. -> the row (fp32)."""
+        f = tl.load(fix_ptr + m * K + k, mask=kk, other=0)
+        x = tl.load(x_ptr + m * K + k, mask=kk, other=0.0) + f.to(tl.float32) * (1.0 / _FIX_SCALE)
+        tl.store(x_ptr + m * K + k, x, mask=kk)
+        tl.store(fix_ptr + m * K + k, tl.zeros_like(f), mask=kk)
+        return x
+
+    @triton.jit
+    def _ln_mod_kernel(x_ptr, stride_xm, fix_ptr, mod_ptr, stride_modm, modp_ptr, lnw_ptr,
+                       lnb_ptr, out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
+                       AFFINE: tl.constexpr, FOLD: tl.constexpr, BK: tl.constexpr,
+                       PDL: tl.constexpr):
         """Row m: out = LayerNorm(x)[* w + b][* (1 + scale) + shift], in out's dtype; the adaLN
-        shift / scale are the token's time modulation (M, 6, K) plus the layer's own (6, K)."""
+        shift / scale are the token's time modulation (M, 6, K) plus the layer's own (6, K).
+        FOLD: first the pending int64 split-K sums in fix are folded into x (:func:`_fold_row`;
+        x then dense, stride K)."""
         _enter(PDL)
         m = tl.program_id(0)
         k = tl.arange(0, BK)
         kk = k < K
-        x = tl.load(x_ptr + m * stride_xm + k, mask=kk, other=0.0)
+        if FOLD:
+            x = _fold_row(x_ptr, fix_ptr, m, k, kk, K)
+        else:
+            x = tl.load(x_ptr + m * stride_xm + k, mask=kk, other=0.0)
         mean = tl.sum(x, 0) / K
         xc = tl.where(kk, x - mean, 0.0)
         h = xc / tl.sqrt(tl.sum(xc * xc, 0) / K + eps)
@@ -364,15 +394,18 @@ if triton is not None:
         return bias, norm_w
 
     @triton.jit
-    def _matmul_residual_kernel(a_ptr, stride_am, w_ptr, b_ptr, x_ptr, stride_xm, mod_ptr,
-                                stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K, k_split,
-                                G: tl.constexpr, SPLIT: tl.constexpr, ATOMIC: tl.constexpr,
-                                BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
-                                PRE_EPI: tl.constexpr, PDL: tl.constexpr):
+    def _matmul_residual_kernel(a_ptr, stride_am, w_ptr, b_ptr, x_ptr, stride_xm, fix_ptr,
+                                mod_ptr, stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K,
+                                k_split, G: tl.constexpr, SPLIT: tl.constexpr,
+                                ATOMIC: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
+                                BK: tl.constexpr, PRE_EPI: tl.constexpr, PDL: tl.constexpr):
         """x (M, N) fp32 += [gate *] (a @ W^T + b), a (M, K), W (N, K); split-K over axis 2.
-        ATOMIC: each split adds its gated part into x with fp32 atomics (no partials, no
-        reduction, but the order of the adds, so the last bits, vary from run to run).
-        PRE_EPI: bias and gate are loaded before the PDL wait."""
+        ATOMIC 1: each split adds its gated part into x with fp32 atomics (no partials, no
+        reduction, but the order of the adds, so the last bits, vary from run to run). ATOMIC
+        2: each split adds its gated part in int64 fixed point into fix (M, N) (integer adds
+        commute: the same sum in any order), which the next kernel to read x folds into it;
+        parts out of the fixed point's range go into x by fp32 atomics. ATOMIC 0: see
+        :func:`_split_sum`. PRE_EPI: bias and gate are loaded before the PDL wait."""
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         pid_s = tl.program_id(2)
@@ -393,9 +426,17 @@ if triton is not None:
         at = x_ptr + offs_m[:, None] * stride_xm + offs_n[None, :]
         if SPLIT == 1:
             tl.store(at, tl.load(at, mask=ok, other=0.0) + (acc + bias[None, :]) * gate, mask=ok)
-        elif ATOMIC:  # the bias once, by split 0
+        elif ATOMIC == 1:  # the bias once, by split 0
             acc = (acc + (pid_s == 0).to(tl.float32) * bias[None, :]) * gate
             tl.atomic_add(at, acc, mask=ok, sem="relaxed")
+        elif ATOMIC == 2:
+            acc = (acc + (pid_s == 0).to(tl.float32) * bias[None, :]) * gate
+            fits = tl.abs(acc) < _FIX_RANGE  # False for inf and NaN too
+            fix = tl.where(fits, acc * _FIX_SCALE, 0.0).to(tl.int64)  # truncated: < 2^-28 off
+            tl.atomic_add(fix_ptr + offs_m[:, None] * N + offs_n[None, :], fix, mask=ok & fits,
+                          sem="relaxed")
+            if tl.sum((ok & ~fits).to(tl.int32)) > 0:  # never for a sane model: stay correct
+                tl.atomic_add(at, acc, mask=ok & ~fits, sem="relaxed")
         else:
             tot, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
                                    pid_s, offs_m, offs_n, n_ok, M, N, SPLIT)
@@ -488,10 +529,11 @@ if triton is not None:
 
 
     @triton.jit
-    def _io_row(m, j, x_ptr, emb_ptr, omod_ptr, out_eps, hw_ptr, hb_ptr, ew_ptr, eb_ptr, pos_ptr,
+    def _io_row(m, j, x_ptr, fix_ptr, emb_ptr, omod_ptr, out_eps, hw_ptr, hb_ptr, ew_ptr, eb_ptr, pos_ptr,
                 act_ptr, pre_ptr, dt_ptr, mod_ptr, stride_modm, modp_ptr, n1w_ptr, n1b_ptr,
                 n1_eps, h_ptr, N, D, P, DECODE: tl.constexpr, ENCODE: tl.constexpr,
-                AFFINE: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
+                AFFINE: tl.constexpr, FOLD: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr,
+                PDL: tl.constexpr):
         """Token row m (horizon step j) of one stream, whose action vector (N features, fp32)
         is at act_ptr: see :func:`_io_kernel`. Rounds to the weights' dtype where the model's
         own input / output work does (its encoder / head inputs and outputs, the positions)."""
@@ -515,7 +557,11 @@ if triton is not None:
         _enter(PDL)
         a = tl.load(act_ptr + n, mask=nn, other=0.0)
         if DECODE:  # output norm, adaLN by the time embedding, head, Euler update, prefix
-            x = tl.load(x_ptr + m * D + d, mask=dd, other=0.0).to(wdt).to(tl.float32)
+            if FOLD:  # the last layer's int64 split-K sums (Blocks.atomic=2)
+                x = _fold_row(x_ptr, fix_ptr, m, d, dd, D)
+            else:
+                x = tl.load(x_ptr + m * D + d, mask=dd, other=0.0)
+            x = x.to(wdt).to(tl.float32)
             e = _vec(emb_ptr + m * D, d, dd)
             xc = tl.where(dd, x - tl.sum(x, 0) / D, 0.0)
             h = xc / tl.sqrt(tl.sum(xc * xc, 0) / D + out_eps)
@@ -543,11 +589,11 @@ if triton is not None:
             tl.store(h_ptr + m * D + d, g.to(h_ptr.dtype.element_ty), mask=dd)
 
     @triton.jit
-    def _io_kernel(x_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, hw1, hb1, ew1, eb1,
+    def _io_kernel(x_ptr, fix_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, hw1, hb1, ew1, eb1,
                    pos_ptr, act0, act1, pre0, pre1, dt_ptr, mod_ptr, stride_modm, modp_ptr,
                    n1w_ptr, n1b_ptr, n1_eps, h_ptr, B0, N0, N1, Na, P, D,
                    DECODE: tl.constexpr, ENCODE: tl.constexpr, AFFINE: tl.constexpr,
-                   BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
+                   FOLD: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
         """The work between two Euler steps, one program per action token row m = b * Na + j
         (every op in it is row-local). DECODE: x (M, D) fp32, the last layer's residual stream
         -> output LayerNorm modulated by emb (M, D) + omod (2, D) -> head -> velocity v;
@@ -555,28 +601,30 @@ if triton is not None:
         vectors (B_s, Na, N_s) of the rows' stream are updated in place. ENCODE: the action
         vector -> encoder + position -> x, and x -> layer 0's first LayerNorm (``n1``,
         modulated by columns 0 / 1 of mod (M, 6 D) + modp (6, D)) -> h (M, D), the next
-        step's first GEMM input. Rows b < B0 are stream 0's (weights hw0 ...), the rest
-        stream 1's."""
+        step's first GEMM input. FOLD (with DECODE): the int64 split-K sums in fix (M, D) are
+        folded into x first. Rows b < B0 are stream 0's (weights hw0 ...), the rest stream
+        1's."""
         m = tl.program_id(0)
         b = m // Na
         j = m % Na
         if b < B0:
-            _io_row(m, j, x_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, pos_ptr,
-                    act0 + m * N0, pre0 + m * N0, dt_ptr, mod_ptr, stride_modm, modp_ptr,
-                    n1w_ptr, n1b_ptr, n1_eps, h_ptr, N0, D, P, DECODE, ENCODE, AFFINE, BD, BN,
-                    PDL)
+            _io_row(m, j, x_ptr, fix_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0,
+                    pos_ptr, act0 + m * N0, pre0 + m * N0, dt_ptr, mod_ptr, stride_modm,
+                    modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N0, D, P, DECODE, ENCODE, AFFINE,
+                    FOLD, BD, BN, PDL)
         else:
             r = m - B0 * Na
-            _io_row(m, j, x_ptr, emb_ptr, omod_ptr, out_eps, hw1, hb1, ew1, eb1, pos_ptr,
-                    act1 + r * N1, pre1 + r * N1, dt_ptr, mod_ptr, stride_modm, modp_ptr,
-                    n1w_ptr, n1b_ptr, n1_eps, h_ptr, N1, D, P, DECODE, ENCODE, AFFINE, BD, BN,
-                    PDL)
+            _io_row(m, j, x_ptr, fix_ptr, emb_ptr, omod_ptr, out_eps, hw1, hb1, ew1, eb1,
+                    pos_ptr, act1 + r * N1, pre1 + r * N1, dt_ptr, mod_ptr, stride_modm,
+                    modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N1, D, P, DECODE, ENCODE, AFFINE,
+                    FOLD, BD, BN, PDL)
 
 
 class _Workspace:
     """Buffers of one (rows M, device) shape, kept across calls (fixed addresses for graphs).
     ``ws_floats``: fp32 split-K partials per row (the largest splits x N of the step's GEMMs);
-    ``tiles``: split-K counters (the most output tiles of one split GEMM)."""
+    ``tiles``: split-K counters (the most output tiles of one split GEMM); ``fix``: int64
+    split-K sums (``Blocks.atomic`` 2)."""
 
     def __init__(self, M: int, m, dtype: torch.dtype, dev: torch.device, ws_floats: int,
                  tiles: int):
@@ -588,6 +636,9 @@ class _Workspace:
         self.f = torch.empty(M, m.action_ffn, dtype=dtype, device=dev)
         self.ws = torch.empty(M * ws_floats, dtype=torch.float32, device=dev)
         self.locks = torch.zeros(tiles, dtype=torch.int32, device=dev)  # kernels re-zero
+        # Blocks.atomic=2: the split-K GEMMs' int64 fixed-point sums not yet folded into the
+        # residual; every fold zeroes what it folded
+        self.fix = torch.zeros(M, m.action_dim, dtype=torch.int64, device=dev)
 
 
 @dataclass(frozen=True)
@@ -715,14 +766,19 @@ class FusedActionStep:
         return self._ws[key]
 
     # --- kernels ------------------------------------------------------------------------------
-    def _ln(self, x, mod, modp, ln, out, sh, sc):
-        """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]."""
+    def _ln(self, x, mod, modp, ln, out, sh, sc, fix=None):
+        """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]; ``fix``:
+        the workspace's int64 split-K sums, folded into x first (``Blocks.atomic`` 2)."""
         M, K = x.shape
         w = getattr(ln, "weight", None)
+        if fix is not None and (fix.shape != x.shape or not x.is_contiguous()):
+            raise ValueError(f"folding split-K sums {tuple(fix.shape)} needs a dense residual "
+                             f"of that shape, got {tuple(x.shape)} strides {x.stride()}")
         _ln_mod_kernel[(M,)](
-            x, x.stride(0), mod, mod.stride(0), modp, x if w is None else w,
-            x if w is None else ln.bias, out, out.stride(0), K, ln.eps, SH=sh, SC=sc,
-            AFFINE=w is not None, BK=_pow2(K), num_warps=self.blocks.ln_warps, **self._launch)
+            x, x.stride(0), x if fix is None else fix, mod, mod.stride(0), modp,
+            x if w is None else w, x if w is None else ln.bias, out, out.stride(0), K, ln.eps,
+            SH=sh, SC=sc, AFFINE=w is not None, FOLD=fix is not None, BK=_pow2(K),
+            num_warps=self.blocks.ln_warps, **self._launch)
 
     def _attn_args(self, k, v, km, Nq: int, Nk: int) -> dict:
         """The attention arguments a kernel takes (k / v: (B, heads, Nk, hd) with equal
@@ -753,8 +809,8 @@ class FusedActionStep:
         N = lin.weight.shape[0]
         bl, s = self.blocks, shape
         _matmul_residual_kernel[(s.n_tiles, s.m_tiles, s.split)](
-            a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), mod, mod.stride(0), modp,
-            ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bool(bl.atomic),
+            a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), ws.fix, mod, mod.stride(0),
+            modp, ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bl.atomic,
             BM=s.bm, BN=s.bn, BK=bl.bk, num_warps=bl.num_warps,
             num_stages=bl.num_stages, **self._gemm)
 
@@ -799,25 +855,26 @@ class FusedActionStep:
         """Every action layer on the fp32 residual stream x (M, D), in place. ``first_ln``
         False: ws.h already holds layer 0's first LayerNorm (``integrate``'s I/O kernel)."""
         plan, n_ctx = self._plan(x.shape[0]), cache.n_ctx
+        fix = ws.fix if self.blocks.atomic == 2 else None  # the LayerNorms fold the sums
         for i, layer in enumerate(self.model.layers):
             if wait_layer is not None and i:
                 wait_layer(i)
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
             if i or first_ln:
-                self._ln(x, mod, p, ex.norm1, ws.h, 0, 1)
+                self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, fix)
             self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"])
             self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
                             self.m.causal_actions, n_ctx)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"])
             if ex.cross:
-                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1)
+                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, fix)
                 ck, cv = cache.ck[i], cache.cv[i]
                 self._matmul(ws.h, ex.cq, ws.q, False, plan["cq"])
                 self._attention(ws.q, ws.o, B, self._attn_args(ck, cv, kmask, Na, ck.shape[2]),
                                 0, False, ck.shape[2])
                 self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"])
-            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4)
+            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, fix)
             self._matmul(ws.h, ex.ffn[0], ws.f, True, plan["up"])
             self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"])
 
@@ -845,6 +902,9 @@ class FusedActionStep:
         self._check_cache(cache, Na)
         ws = self._workspace(B * Na, emb_a.dtype, x.device)
         self._layers(cache, x, mod, kmask, ws, B, Na, wait_layer)
+        if self.blocks.atomic == 2:  # the last layer's FFN sums, which no LayerNorm folded
+            x += ws.fix.to(torch.float32) * (1.0 / FIX_SCALE)
+            ws.fix.zero_()
         return self._outputs(x, emb_a, counts)
 
     # --- the sampler's loop ------------------------------------------------------------------
@@ -862,13 +922,13 @@ class FusedActionStep:
         M, D = x.shape
         anchor = x if mod is None else mod
         _io_kernel[(M,)](
-            x, x if emb is None else emb, model.action_out_mod, model.action_out_norm.eps,
+            x, ws.fix, x if emb is None else emb, model.action_out_mod, model.action_out_norm.eps,
             *sets[0][:4], *sets[1][:4], model.action_pos, sets[0][4], sets[1][4], sets[0][5],
             sets[1][5], dt, anchor, anchor.stride(0), model.layers[0].action.modulation,
             x if w1 is None else w1, x if w1 is None else n1.bias, n1.eps, ws.h, B0,
             sets[0][0].shape[0], sets[1][0].shape[0], Na, P, D,
             DECODE=emb is not None, ENCODE=mod is not None, AFFINE=w1 is not None,
-            BD=_pow2(D), BN=_pow2(max(t[0].shape[0] for t in sets)),
+            FOLD=self.blocks.atomic == 2, BD=_pow2(D), BN=_pow2(max(t[0].shape[0] for t in sets)),
             num_warps=self.blocks.io_warps, **self._launch)
 
     @torch.no_grad()

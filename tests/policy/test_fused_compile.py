@@ -25,7 +25,7 @@ def case(fc):
 def test_default_and_fastest_tiles_compile_and_pipeline_for_sm90(fc, case):
     from uniwam_policy.fused import Blocks
 
-    for blocks in (Blocks(), Blocks(bn=64, atomic=1)):
+    for blocks in (Blocks(), Blocks(bn=64, atomic=1), Blocks(atomic=2), Blocks(bn=64, atomic=2)):
         log = fc.record_launches(case, blocks)
         # one action layer: 3 LayerNorms, QKV, 2 attentions, cross-q, FFN up, 3 residual GEMMs
         assert len(log) == 11, [fn.fn.__name__ for fn, *_ in log]
@@ -40,7 +40,9 @@ def test_default_and_fastest_tiles_compile_and_pipeline_for_sm90(fc, case):
         qkv = next(r for r in rows if r["kernel"] == "_qkv_kernel")
         assert qkv["grid"] == [72, 1]  # a program per head of q, k and v; 64 rows in one tile
         split = [r for r in rows if r["kernel"] == "_matmul_residual_kernel"]
-        assert {r["constexprs"]["ATOMIC"] for r in split} == {bool(blocks.atomic)}
+        assert {r["constexprs"]["ATOMIC"] for r in split} == {blocks.atomic}
+        lns = [r for r in rows if r["kernel"] == "_ln_mod_kernel"]  # atomic 2: they fold
+        assert {r["constexprs"]["FOLD"] for r in lns} == {blocks.atomic == 2}
 
 
 def test_a_spec_past_the_shared_memory_is_named(fc, case):
