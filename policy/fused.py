@@ -173,7 +173,7 @@ class Blocks:
                 continue
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1, 2)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
+        for name, valid in (("atomic", (0, 1, 2, 3)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
                             ("io_kernel", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
@@ -245,31 +245,40 @@ if triton is not None:
         return tot, last
 
     @triton.jit
-    def _fold_row(x_ptr, fix_ptr, m, k, kk, K):
-        """Row m of the fp32 residual x (M, K) with the int64 fixed-point sums of the split-K
-        GEMMs since (fix (M, K), Blocks.atomic=2) added in, written back; fix's row is zeroed
-        for the next GEMM. -> the row (fp32)."""
-        f = tl.load(fix_ptr + m * K + k, mask=kk, other=0)
-        x = tl.load(x_ptr + m * K + k, mask=kk, other=0.0) + f.to(tl.float32) * (1.0 / _FIX_SCALE)
+    def _fold_row(x_ptr, fix_ptr, ws_ptr, m, k, kk, K, FOLD: tl.constexpr,
+                  PARTS: tl.constexpr):
+        """Row m of the fp32 residual x (M, K; M programs) with the last split-K GEMM's sums
+        added in, written back -> the row (fp32). FOLD 2: the int64 fixed-point sums in fix
+        (M, K), whose row is zeroed for the next GEMM (Blocks.atomic=2); 3: the PARTS fp32
+        partials ws (PARTS, M, K), added in split order (Blocks.atomic=3)."""
+        x = tl.load(x_ptr + m * K + k, mask=kk, other=0.0)
+        if FOLD == 2:
+            f = tl.load(fix_ptr + m * K + k, mask=kk, other=0)
+            x = x + f.to(tl.float32) * (1.0 / _FIX_SCALE)
+            tl.store(fix_ptr + m * K + k, tl.zeros_like(f), mask=kk)
+        else:  # unrolled: every partial's load in flight at once, then summed in order
+            MK = tl.num_programs(0) * K
+            for s in tl.static_range(PARTS):
+                x = x + tl.load(ws_ptr + s * MK + m * K + k, mask=kk, other=0.0,
+                                cache_modifier=".cg")
         tl.store(x_ptr + m * K + k, x, mask=kk)
-        tl.store(fix_ptr + m * K + k, tl.zeros_like(f), mask=kk)
         return x
 
     @triton.jit
-    def _ln_mod_kernel(x_ptr, stride_xm, fix_ptr, mod_ptr, stride_modm, modp_ptr, lnw_ptr,
-                       lnb_ptr, out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
-                       AFFINE: tl.constexpr, FOLD: tl.constexpr, BK: tl.constexpr,
-                       PDL: tl.constexpr):
+    def _ln_mod_kernel(x_ptr, stride_xm, fix_ptr, ws_ptr, mod_ptr, stride_modm, modp_ptr,
+                       lnw_ptr, lnb_ptr, out_ptr, stride_om, K, eps, SH: tl.constexpr,
+                       SC: tl.constexpr, AFFINE: tl.constexpr, FOLD: tl.constexpr,
+                       PARTS: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr):
         """Row m: out = LayerNorm(x)[* w + b][* (1 + scale) + shift], in out's dtype; the adaLN
         shift / scale are the token's time modulation (M, 6, K) plus the layer's own (6, K).
-        FOLD: first the pending int64 split-K sums in fix are folded into x (:func:`_fold_row`;
-        x then dense, stride K)."""
+        FOLD (2, 3): first the last split-K GEMM's pending sums are folded into x
+        (:func:`_fold_row`; x then dense, stride K)."""
         _enter(PDL)
         m = tl.program_id(0)
         k = tl.arange(0, BK)
         kk = k < K
         if FOLD:
-            x = _fold_row(x_ptr, fix_ptr, m, k, kk, K)
+            x = _fold_row(x_ptr, fix_ptr, ws_ptr, m, k, kk, K, FOLD, PARTS)
         else:
             x = tl.load(x_ptr + m * stride_xm + k, mask=kk, other=0.0)
         mean = tl.sum(x, 0) / K
@@ -437,6 +446,10 @@ if triton is not None:
                           sem="relaxed")
             if tl.sum((ok & ~fits).to(tl.int32)) > 0:  # never for a sane model: stay correct
                 tl.atomic_add(at, acc, mask=ok & ~fits, sem="relaxed")
+        elif ATOMIC == 3:  # this split's gated part, which the next reader of x adds in
+            acc = (acc + (pid_s == 0).to(tl.float32) * bias[None, :]) * gate
+            tl.store(ws_ptr + pid_s * M * N + offs_m[:, None] * N + offs_n[None, :], acc,
+                     mask=ok)
         else:
             tot, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
                                    pid_s, offs_m, offs_n, n_ok, M, N, SPLIT)
@@ -529,11 +542,11 @@ if triton is not None:
 
 
     @triton.jit
-    def _io_row(m, j, x_ptr, fix_ptr, emb_ptr, omod_ptr, out_eps, hw_ptr, hb_ptr, ew_ptr, eb_ptr, pos_ptr,
-                act_ptr, pre_ptr, dt_ptr, mod_ptr, stride_modm, modp_ptr, n1w_ptr, n1b_ptr,
-                n1_eps, h_ptr, N, D, P, DECODE: tl.constexpr, ENCODE: tl.constexpr,
-                AFFINE: tl.constexpr, FOLD: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr,
-                PDL: tl.constexpr):
+    def _io_row(m, j, x_ptr, fix_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw_ptr, hb_ptr,
+                ew_ptr, eb_ptr, pos_ptr, act_ptr, pre_ptr, dt_ptr, mod_ptr, stride_modm,
+                modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N, D, P, DECODE: tl.constexpr,
+                ENCODE: tl.constexpr, AFFINE: tl.constexpr, FOLD: tl.constexpr,
+                PARTS: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
         """Token row m (horizon step j) of one stream, whose action vector (N features, fp32)
         is at act_ptr: see :func:`_io_kernel`. Rounds to the weights' dtype where the model's
         own input / output work does (its encoder / head inputs and outputs, the positions)."""
@@ -557,8 +570,8 @@ if triton is not None:
         _enter(PDL)
         a = tl.load(act_ptr + n, mask=nn, other=0.0)
         if DECODE:  # output norm, adaLN by the time embedding, head, Euler update, prefix
-            if FOLD:  # the last layer's int64 split-K sums (Blocks.atomic=2)
-                x = _fold_row(x_ptr, fix_ptr, m, d, dd, D)
+            if FOLD:  # the last layer's split-K sums (Blocks.atomic 2, 3)
+                x = _fold_row(x_ptr, fix_ptr, ws_ptr, m, d, dd, D, FOLD, PARTS)
             else:
                 x = tl.load(x_ptr + m * D + d, mask=dd, other=0.0)
             x = x.to(wdt).to(tl.float32)
@@ -589,11 +602,12 @@ if triton is not None:
             tl.store(h_ptr + m * D + d, g.to(h_ptr.dtype.element_ty), mask=dd)
 
     @triton.jit
-    def _io_kernel(x_ptr, fix_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, hw1, hb1, ew1, eb1,
-                   pos_ptr, act0, act1, pre0, pre1, dt_ptr, mod_ptr, stride_modm, modp_ptr,
-                   n1w_ptr, n1b_ptr, n1_eps, h_ptr, B0, N0, N1, Na, P, D,
+    def _io_kernel(x_ptr, fix_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, hw1,
+                   hb1, ew1, eb1, pos_ptr, act0, act1, pre0, pre1, dt_ptr, mod_ptr, stride_modm,
+                   modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, B0, N0, N1, Na, P, D,
                    DECODE: tl.constexpr, ENCODE: tl.constexpr, AFFINE: tl.constexpr,
-                   FOLD: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
+                   FOLD: tl.constexpr, PARTS: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr,
+                   PDL: tl.constexpr):
         """The work between two Euler steps, one program per action token row m = b * Na + j
         (every op in it is row-local). DECODE: x (M, D) fp32, the last layer's residual stream
         -> output LayerNorm modulated by emb (M, D) + omod (2, D) -> head -> velocity v;
@@ -601,23 +615,23 @@ if triton is not None:
         vectors (B_s, Na, N_s) of the rows' stream are updated in place. ENCODE: the action
         vector -> encoder + position -> x, and x -> layer 0's first LayerNorm (``n1``,
         modulated by columns 0 / 1 of mod (M, 6 D) + modp (6, D)) -> h (M, D), the next
-        step's first GEMM input. FOLD (with DECODE): the int64 split-K sums in fix (M, D) are
-        folded into x first. Rows b < B0 are stream 0's (weights hw0 ...), the rest stream
+        step's first GEMM input. FOLD (with DECODE): the last GEMM's split-K sums are folded
+        into x first (:func:`_fold_row`). Rows b < B0 are stream 0's (weights hw0 ...), the rest stream
         1's."""
         m = tl.program_id(0)
         b = m // Na
         j = m % Na
         if b < B0:
-            _io_row(m, j, x_ptr, fix_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0,
-                    pos_ptr, act0 + m * N0, pre0 + m * N0, dt_ptr, mod_ptr, stride_modm,
-                    modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N0, D, P, DECODE, ENCODE, AFFINE,
-                    FOLD, BD, BN, PDL)
+            _io_row(m, j, x_ptr, fix_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0,
+                    eb0, pos_ptr, act0 + m * N0, pre0 + m * N0, dt_ptr, mod_ptr,
+                    stride_modm, modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N0, D, P, DECODE,
+                    ENCODE, AFFINE, FOLD, PARTS, BD, BN, PDL)
         else:
             r = m - B0 * Na
-            _io_row(m, j, x_ptr, fix_ptr, emb_ptr, omod_ptr, out_eps, hw1, hb1, ew1, eb1,
-                    pos_ptr, act1 + r * N1, pre1 + r * N1, dt_ptr, mod_ptr, stride_modm,
-                    modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N1, D, P, DECODE, ENCODE, AFFINE,
-                    FOLD, BD, BN, PDL)
+            _io_row(m, j, x_ptr, fix_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw1, hb1, ew1,
+                    eb1, pos_ptr, act1 + r * N1, pre1 + r * N1, dt_ptr, mod_ptr,
+                    stride_modm, modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N1, D, P, DECODE,
+                    ENCODE, AFFINE, FOLD, PARTS, BD, BN, PDL)
 
 
 class _Workspace:
@@ -766,18 +780,30 @@ class FusedActionStep:
         return self._ws[key]
 
     # --- kernels ------------------------------------------------------------------------------
-    def _ln(self, x, mod, modp, ln, out, sh, sc, fix=None):
-        """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]; ``fix``:
-        the workspace's int64 split-K sums, folded into x first (``Blocks.atomic`` 2)."""
+    def _fold_mode(self, x, ws, parts: int) -> int:
+        """The FOLD of a kernel that reads x after a residual GEMM of ``parts`` K splits (0:
+        none, or no GEMM since the last fold); ws None: nothing to fold."""
+        mode = self.blocks.atomic if ws is not None and self.blocks.atomic >= 2 else 0
+        if mode == 3 and parts <= 1:  # one split wrote x itself
+            return 0
+        if mode and (ws.fix.shape != x.shape or not x.is_contiguous()):
+            raise ValueError(f"folding split-K sums {tuple(ws.fix.shape)} needs a dense "
+                             f"residual of that shape, got {tuple(x.shape)} strides "
+                             f"{x.stride()}")
+        return mode
+
+    def _ln(self, x, mod, modp, ln, out, sh, sc, ws=None, parts: int = 0):
+        """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]; with ``ws``
+        (the workspace) the last residual GEMM's split-K sums (``parts`` splits) are folded
+        into x first (``Blocks.atomic`` 2, 3)."""
         M, K = x.shape
         w = getattr(ln, "weight", None)
-        if fix is not None and (fix.shape != x.shape or not x.is_contiguous()):
-            raise ValueError(f"folding split-K sums {tuple(fix.shape)} needs a dense residual "
-                             f"of that shape, got {tuple(x.shape)} strides {x.stride()}")
+        fold = self._fold_mode(x, ws, parts)
         _ln_mod_kernel[(M,)](
-            x, x.stride(0), x if fix is None else fix, mod, mod.stride(0), modp,
-            x if w is None else w, x if w is None else ln.bias, out, out.stride(0), K, ln.eps,
-            SH=sh, SC=sc, AFFINE=w is not None, FOLD=fix is not None, BK=_pow2(K),
+            x, x.stride(0), x if ws is None else ws.fix, x if ws is None else ws.ws, mod,
+            mod.stride(0), modp, x if w is None else w, x if w is None else ln.bias, out,
+            out.stride(0), K, ln.eps, SH=sh, SC=sc, AFFINE=w is not None, FOLD=fold,
+            PARTS=parts if fold == 3 else 0, BK=_pow2(K),
             num_warps=self.blocks.ln_warps, **self._launch)
 
     def _attn_args(self, k, v, km, Nq: int, Nk: int) -> dict:
@@ -855,28 +881,31 @@ class FusedActionStep:
         """Every action layer on the fp32 residual stream x (M, D), in place. ``first_ln``
         False: ws.h already holds layer 0's first LayerNorm (``integrate``'s I/O kernel)."""
         plan, n_ctx = self._plan(x.shape[0]), cache.n_ctx
-        fix = ws.fix if self.blocks.atomic == 2 else None  # the LayerNorms fold the sums
+        fws = ws if self.blocks.atomic >= 2 else None  # the LayerNorms fold split-K sums
+        parts = 0  # K splits of the residual GEMM not yet folded
         for i, layer in enumerate(self.model.layers):
             if wait_layer is not None and i:
                 wait_layer(i)
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
             if i or first_ln:
-                self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, fix)
+                self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, fws, parts)
             self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"])
             self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
                             self.m.causal_actions, n_ctx)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"])
             if ex.cross:
-                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, fix)
+                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, fws, plan["o"].split)
                 ck, cv = cache.ck[i], cache.cv[i]
                 self._matmul(ws.h, ex.cq, ws.q, False, plan["cq"])
                 self._attention(ws.q, ws.o, B, self._attn_args(ck, cv, kmask, Na, ck.shape[2]),
                                 0, False, ck.shape[2])
                 self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"])
-            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, fix)
+            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, fws,
+                     plan["co" if ex.cross else "o"].split)
             self._matmul(ws.h, ex.ffn[0], ws.f, True, plan["up"])
             self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"])
+            parts = plan["down"].split
 
     @torch.no_grad()
     def __call__(self, cache, actions: dict[str, torch.Tensor], act_sigma: torch.Tensor,
@@ -902,9 +931,13 @@ class FusedActionStep:
         self._check_cache(cache, Na)
         ws = self._workspace(B * Na, emb_a.dtype, x.device)
         self._layers(cache, x, mod, kmask, ws, B, Na, wait_layer)
-        if self.blocks.atomic == 2:  # the last layer's FFN sums, which no LayerNorm folded
+        mode = self._fold_mode(x, ws, self._plan(x.shape[0])["down"].split)
+        if mode == 2:  # the last layer's FFN sums, which no LayerNorm folded
             x += ws.fix.to(torch.float32) * (1.0 / FIX_SCALE)
             ws.fix.zero_()
+        elif mode == 3:
+            for part in ws.ws[:self._plan(x.shape[0])["down"].split * x.numel()].view(-1, *x.shape):
+                x += part
         return self._outputs(x, emb_a, counts)
 
     # --- the sampler's loop ------------------------------------------------------------------
@@ -921,14 +954,18 @@ class FusedActionStep:
         w1 = getattr(n1, "weight", None)
         M, D = x.shape
         anchor = x if mod is None else mod
+        # DECODE follows the last layer's FFN down GEMM: its split-K sums are folded first
+        parts = self._plan(M)["down"].split if emb is not None else 0
+        fold = self._fold_mode(x, ws, parts) if emb is not None else 0
         _io_kernel[(M,)](
-            x, ws.fix, x if emb is None else emb, model.action_out_mod, model.action_out_norm.eps,
+            x, ws.fix, ws.ws, x if emb is None else emb, model.action_out_mod,
+            model.action_out_norm.eps,
             *sets[0][:4], *sets[1][:4], model.action_pos, sets[0][4], sets[1][4], sets[0][5],
             sets[1][5], dt, anchor, anchor.stride(0), model.layers[0].action.modulation,
             x if w1 is None else w1, x if w1 is None else n1.bias, n1.eps, ws.h, B0,
             sets[0][0].shape[0], sets[1][0].shape[0], Na, P, D,
             DECODE=emb is not None, ENCODE=mod is not None, AFFINE=w1 is not None,
-            FOLD=self.blocks.atomic == 2, BD=_pow2(D), BN=_pow2(max(t[0].shape[0] for t in sets)),
+            FOLD=fold, PARTS=parts if fold == 3 else 0, BD=_pow2(D), BN=_pow2(max(t[0].shape[0] for t in sets)),
             num_warps=self.blocks.io_warps, **self._launch)
 
     @torch.no_grad()

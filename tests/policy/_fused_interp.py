@@ -143,7 +143,7 @@ def check_integrate() -> None:
 
     # both streams with each deterministic split-K sum (the second folded by the I/O kernel)
     for counts, blocks in ((COUNTS, Blocks(atomic=0)), (COUNTS, Blocks(atomic=2)),
-                           ({"nav": 2}, Blocks())):
+                           (COUNTS, Blocks(atomic=3)), ({"nav": 2}, Blocks())):
         cfg, m, inp, args = _setup(counts=counts)
         H, S, P = cfg.model.horizon, 3, 2
         ref_cache, cache = m.prefill(**args, reserve=H), m.prefill(**args, reserve=H)
@@ -288,7 +288,7 @@ def check_fixed_point() -> None:
     assert torch.equal(x[:, :3], x0[:, :3]), "in-range parts went into x, not the int64 sums"
     ln = torch.nn.LayerNorm(D, elementwise_affine=False)
     h = torch.empty(M, D)
-    step._ln(x, mod, modp, ln, h, -1, -1, ws.fix)
+    step._ln(x, mod, modp, ln, h, -1, -1, ws)
     want = x0.double() + a.double() @ lin.weight.double().t() + lin.bias.double()
     ok = torch.ones(D, dtype=torch.bool)
     ok[5] = False
@@ -300,7 +300,7 @@ def check_fixed_point() -> None:
     assert int(ws.fix.abs().sum()) == 0, "the fold left sums behind"
     x[:, 5] = 0.0  # the NaN column spoils every row's norm: compare the rest with it zeroed
     h2 = torch.empty(M, D)
-    step._ln(x, mod, modp, ln, h2, -1, -1, ws.fix)
+    step._ln(x, mod, modp, ln, h2, -1, -1, ws)
     assert torch.allclose(h2, torch.nn.functional.layer_norm(x, (D,)), atol=1e-5)
     assert bool(h.isnan().all()), "the LayerNorm of a NaN row is not NaN"
 
@@ -397,6 +397,9 @@ CASES = {
     "fixed": lambda: check_step(None, Blocks(atomic=2), packed=True),
     "fixed_splits": lambda: check_step(ONE, Blocks(atomic=2, bk=16, bn=16)),
     "fixed_point": check_fixed_point,
+    # fp32 partials of every split, summed in split order by the next LayerNorm / step's end
+    "parts": lambda: check_step(None, Blocks(atomic=3), packed=True),
+    "parts_splits": lambda: check_step(ONE, Blocks(atomic=3, bk=16, bn=16)),
     # a head dim that is no power of two (as the small preset's 48): QKV tiles wider than a
     # head, cross-q tiles that do not nest with heads
     # operands loaded before the PDL wait: context key blocks (several, in blocks of 16, for
