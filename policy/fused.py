@@ -17,11 +17,19 @@ atomic=1``):
 9. LayerNorm + modulation; 10. FFN up GEMM -> GELU (tanh); 11. FFN down GEMM (split-K) -> gated
    residual.
 
-Split-K is deterministic by default: every split stores its fp32 partial tile, and the split
-that arrives last at the tile's counter sums the partials in split order and runs the epilogue
-(then resets the counter, so CUDA-graph replays start from zero). ``Blocks(atomic=1)`` instead
-adds each split into the residual with fp32 atomics: 12 % faster a step, but the order of the
-adds, and so the last bits, change from run to run.
+Split-K is deterministic by default: every split stores its gated fp32 partial tile, and the
+next kernel to read the residual stream (the LayerNorm after, the I/O kernel between Euler
+steps, or the step's end) adds the partials of its row in split order, all loads in flight at
+once, before it uses the row. ``Blocks(atomic=1)`` instead adds each split into the residual
+with fp32 atomics: 0.07 ms a step faster still, but the order of the adds, and so the last bits,
+change from run to run. Measured on one H100 (``benchmarks/results/split_sums_2026-12-24.json``
+run 3; paper preset, the whole call): partials summed by the next reader 22.77 ms, fp32
+atomics 22.18 ms, and the reduction this replaced, in which the split that arrived last at a
+tile's counter summed the partials (a counter round trip and a serial tail in every split GEMM),
+24.95 ms. Also tried there and removed: int64 fixed-point atomics (integer adds commute, so
+also repeatable) folded by the next reader, 23.98 ms at 32-column tiles and 24.96 ms at 64 (a
+64-bit red costs more than an fp32 one); 16 K splits of 64 columns 25.24 ms (two waves of 128
+KB programs); the fold's partials loaded one after another, 22.86-22.93 ms (run 2).
 
 Tried and removed, each slower on the GPU (``benchmarks/results/fused_H100.json``,
 ``fused_overlap_2026-12-22.json``; the code is in the history at 1aa1bd8, 38846bc and
@@ -123,14 +131,14 @@ class Blocks:
 
     bm: int = 64
     bk: int = 128
-    bn: int = 32
+    bn: int = 64
     bkv: int = 64
     target_ctas: int = 128
     num_warps: int = 4
     num_stages: int = 4
-    # split-K sums: 0 fp32 partials summed in split order by the last split to arrive; 1 fp32
-    # atomics into the residual (faster, not bitwise repeatable); 2 fixed-point int64 atomics,
-    # folded into the residual by the next kernel that reads it (order-free, so repeatable)
+    # split-K sums: 0 each split's fp32 partial stored, summed in split order by the next
+    # kernel that reads the residual (bitwise repeatable); 1 fp32 atomics into the residual
+    # (faster, the last bits vary from run to run)
     atomic: int = 0
     # Loads before the PDL wait, of operands no kernel of the step writes, issued while the
     # kernel before still runs: ``kv_preload`` context key / value blocks of each attention
@@ -173,7 +181,7 @@ class Blocks:
                 continue
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
-        for name, valid in (("atomic", (0, 1, 2, 3)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
+        for name, valid in (("atomic", (0, 1)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
                             ("io_kernel", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
@@ -200,21 +208,11 @@ def _key_mask(ctx_mask: torch.Tensor, B: int, cross: bool) -> torch.Tensor | Non
     return ctx_mask.reshape(B, -1).to(torch.int8) if cross else None
 
 
-# Fixed point of the int64 split-K sums (Blocks.atomic=2): units of 2^-28 (3.7e-9), and a
-# split's part is added so only while |part| < 2^22 (4.2e6), so that even 2^12 splits' sum
-# stays inside int64; a part past that (or inf / NaN) goes into the fp32 residual by an fp32
-# atomic instead, correct but no longer order-free.
-FIX_SCALE = 2.0 ** 28
-FIX_RANGE = 2.0 ** 22
-
-
 def _pow2(n: int, lo: int = 16) -> int:
     return max(lo, 1 << (int(n) - 1).bit_length())
 
 
 if triton is not None:
-    _FIX_SCALE = tl.constexpr(FIX_SCALE)
-    _FIX_RANGE = tl.constexpr(FIX_RANGE)
 
     @triton.jit
     def _enter(PDL: tl.constexpr):
@@ -226,59 +224,34 @@ if triton is not None:
             tl.extra.cuda.gdc_launch_dependents()
 
     @triton.jit
-    def _split_sum(acc, ws_ptr, lock_ptr, tile, pid_s, offs_m, offs_n, n_ok, M, N,
-                   SPLIT: tl.constexpr):
-        """Deterministic split-K: store this split's fp32 partial of the (M, N) product in
-        ws[pid_s] (columns offs_n where n_ok); the split that arrives last at ``tile``'s counter
-        gets the sum of all partials in split order (others: zeros) and resets the counter for
-        the next replay. -> (sum, is_last)."""
-        ok = (offs_m[:, None] < M) & n_ok[None, :]
-        part = ws_ptr + offs_m[:, None] * N + offs_n[None, :]
-        tl.store(part + pid_s * M * N, acc, mask=ok)
-        tl.debug_barrier()  # every thread's partial is written before the release below
-        last = tl.atomic_add(lock_ptr + tile, 1, sem="acq_rel") == SPLIT - 1
-        tot = tl.zeros_like(acc)
-        if last:
-            for s in tl.static_range(SPLIT):  # split order: deterministic sums
-                tot += tl.load(part + s * M * N, mask=ok, other=0.0, cache_modifier=".cg")
-            tl.atomic_xchg(lock_ptr + tile, 0)
-        return tot, last
-
-    @triton.jit
-    def _fold_row(x_ptr, fix_ptr, ws_ptr, m, k, kk, K, FOLD: tl.constexpr,
-                  PARTS: tl.constexpr):
-        """Row m of the fp32 residual x (M, K; M programs) with the last split-K GEMM's sums
-        added in, written back -> the row (fp32). FOLD 2: the int64 fixed-point sums in fix
-        (M, K), whose row is zeroed for the next GEMM (Blocks.atomic=2); 3: the PARTS fp32
-        partials ws (PARTS, M, K), added in split order (Blocks.atomic=3)."""
+    def _fold_row(x_ptr, ws_ptr, m, k, kk, K, PARTS: tl.constexpr):
+        """Row m of the fp32 residual x (M, K; M programs) with the last split-K GEMM's PARTS
+        fp32 partials ws (PARTS, M, K) added in split order, written back -> the row (fp32).
+        The loop is unrolled: every partial's load is in flight at once (loaded one after
+        another they cost 0.03 ms a step more, H100)."""
         x = tl.load(x_ptr + m * K + k, mask=kk, other=0.0)
-        if FOLD == 2:
-            f = tl.load(fix_ptr + m * K + k, mask=kk, other=0)
-            x = x + f.to(tl.float32) * (1.0 / _FIX_SCALE)
-            tl.store(fix_ptr + m * K + k, tl.zeros_like(f), mask=kk)
-        else:  # unrolled: every partial's load in flight at once, then summed in order
-            MK = tl.num_programs(0) * K
-            for s in tl.static_range(PARTS):
-                x = x + tl.load(ws_ptr + s * MK + m * K + k, mask=kk, other=0.0,
-                                cache_modifier=".cg")
+        MK = tl.num_programs(0) * K
+        for s in tl.static_range(PARTS):
+            x = x + tl.load(ws_ptr + s * MK + m * K + k, mask=kk, other=0.0,
+                            cache_modifier=".cg")
         tl.store(x_ptr + m * K + k, x, mask=kk)
         return x
 
     @triton.jit
-    def _ln_mod_kernel(x_ptr, stride_xm, fix_ptr, ws_ptr, mod_ptr, stride_modm, modp_ptr,
-                       lnw_ptr, lnb_ptr, out_ptr, stride_om, K, eps, SH: tl.constexpr,
-                       SC: tl.constexpr, AFFINE: tl.constexpr, FOLD: tl.constexpr,
-                       PARTS: tl.constexpr, BK: tl.constexpr, PDL: tl.constexpr):
+    def _ln_mod_kernel(x_ptr, stride_xm, ws_ptr, mod_ptr, stride_modm, modp_ptr, lnw_ptr,
+                       lnb_ptr, out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
+                       AFFINE: tl.constexpr, PARTS: tl.constexpr, BK: tl.constexpr,
+                       PDL: tl.constexpr):
         """Row m: out = LayerNorm(x)[* w + b][* (1 + scale) + shift], in out's dtype; the adaLN
         shift / scale are the token's time modulation (M, 6, K) plus the layer's own (6, K).
-        FOLD (2, 3): first the last split-K GEMM's pending sums are folded into x
+        PARTS > 0: first the last split-K GEMM's partials are added into x
         (:func:`_fold_row`; x then dense, stride K)."""
         _enter(PDL)
         m = tl.program_id(0)
         k = tl.arange(0, BK)
         kk = k < K
-        if FOLD:
-            x = _fold_row(x_ptr, fix_ptr, ws_ptr, m, k, kk, K, FOLD, PARTS)
+        if PARTS:
+            x = _fold_row(x_ptr, ws_ptr, m, k, kk, K, PARTS)
         else:
             x = tl.load(x_ptr + m * stride_xm + k, mask=kk, other=0.0)
         mean = tl.sum(x, 0) / K
@@ -403,18 +376,17 @@ if triton is not None:
         return bias, norm_w
 
     @triton.jit
-    def _matmul_residual_kernel(a_ptr, stride_am, w_ptr, b_ptr, x_ptr, stride_xm, fix_ptr,
-                                mod_ptr, stride_modm, modp_ptr, ws_ptr, lock_ptr, M, N, K,
-                                k_split, G: tl.constexpr, SPLIT: tl.constexpr,
-                                ATOMIC: tl.constexpr, BM: tl.constexpr, BN: tl.constexpr,
-                                BK: tl.constexpr, PRE_EPI: tl.constexpr, PDL: tl.constexpr):
+    def _matmul_residual_kernel(a_ptr, stride_am, w_ptr, b_ptr, x_ptr, stride_xm, mod_ptr,
+                                stride_modm, modp_ptr, ws_ptr, M, N, K, k_split,
+                                G: tl.constexpr, SPLIT: tl.constexpr, ATOMIC: tl.constexpr,
+                                BM: tl.constexpr, BN: tl.constexpr, BK: tl.constexpr,
+                                PRE_EPI: tl.constexpr, PDL: tl.constexpr):
         """x (M, N) fp32 += [gate *] (a @ W^T + b), a (M, K), W (N, K); split-K over axis 2.
-        ATOMIC 1: each split adds its gated part into x with fp32 atomics (no partials, no
-        reduction, but the order of the adds, so the last bits, vary from run to run). ATOMIC
-        2: each split adds its gated part in int64 fixed point into fix (M, N) (integer adds
-        commute: the same sum in any order), which the next kernel to read x folds into it;
-        parts out of the fixed point's range go into x by fp32 atomics. ATOMIC 0: see
-        :func:`_split_sum`. PRE_EPI: bias and gate are loaded before the PDL wait."""
+        One split adds into x itself. Several: each stores its gated part (the bias in split
+        0's) in ws[split] (SPLIT, M, N), which the next kernel to read x adds in split order
+        (:func:`_fold_row`); ATOMIC: each adds its part into x with fp32 atomics instead (the
+        order of the adds, so the last bits, vary from run to run). PRE_EPI: bias and gate are
+        loaded before the PDL wait."""
         pid_n = tl.program_id(0)
         pid_m = tl.program_id(1)
         pid_s = tl.program_id(2)
@@ -435,26 +407,12 @@ if triton is not None:
         at = x_ptr + offs_m[:, None] * stride_xm + offs_n[None, :]
         if SPLIT == 1:
             tl.store(at, tl.load(at, mask=ok, other=0.0) + (acc + bias[None, :]) * gate, mask=ok)
-        elif ATOMIC == 1:  # the bias once, by split 0
-            acc = (acc + (pid_s == 0).to(tl.float32) * bias[None, :]) * gate
-            tl.atomic_add(at, acc, mask=ok, sem="relaxed")
-        elif ATOMIC == 2:
-            acc = (acc + (pid_s == 0).to(tl.float32) * bias[None, :]) * gate
-            fits = tl.abs(acc) < _FIX_RANGE  # False for inf and NaN too
-            fix = tl.where(fits, acc * _FIX_SCALE, 0.0).to(tl.int64)  # truncated: < 2^-28 off
-            tl.atomic_add(fix_ptr + offs_m[:, None] * N + offs_n[None, :], fix, mask=ok & fits,
-                          sem="relaxed")
-            if tl.sum((ok & ~fits).to(tl.int32)) > 0:  # never for a sane model: stay correct
-                tl.atomic_add(at, acc, mask=ok & ~fits, sem="relaxed")
-        elif ATOMIC == 3:  # this split's gated part, which the next reader of x adds in
-            acc = (acc + (pid_s == 0).to(tl.float32) * bias[None, :]) * gate
-            tl.store(ws_ptr + pid_s * M * N + offs_m[:, None] * N + offs_n[None, :], acc,
-                     mask=ok)
         else:
-            tot, last = _split_sum(acc, ws_ptr, lock_ptr, pid_m * tl.num_programs(0) + pid_n,
-                                   pid_s, offs_m, offs_n, n_ok, M, N, SPLIT)
-            if last:
-                tl.store(at, tl.load(at, mask=ok, other=0.0) + (tot + bias[None, :]) * gate,
+            acc = (acc + (pid_s == 0).to(tl.float32) * bias[None, :]) * gate  # bias once
+            if ATOMIC:
+                tl.atomic_add(at, acc, mask=ok, sem="relaxed")
+            else:
+                tl.store(ws_ptr + pid_s * M * N + offs_m[:, None] * N + offs_n[None, :], acc,
                          mask=ok)
 
     @triton.jit
@@ -542,11 +500,11 @@ if triton is not None:
 
 
     @triton.jit
-    def _io_row(m, j, x_ptr, fix_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw_ptr, hb_ptr,
-                ew_ptr, eb_ptr, pos_ptr, act_ptr, pre_ptr, dt_ptr, mod_ptr, stride_modm,
-                modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N, D, P, DECODE: tl.constexpr,
-                ENCODE: tl.constexpr, AFFINE: tl.constexpr, FOLD: tl.constexpr,
-                PARTS: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
+    def _io_row(m, j, x_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw_ptr, hb_ptr, ew_ptr, eb_ptr,
+                pos_ptr, act_ptr, pre_ptr, dt_ptr, mod_ptr, stride_modm, modp_ptr, n1w_ptr,
+                n1b_ptr, n1_eps, h_ptr, N, D, P, DECODE: tl.constexpr, ENCODE: tl.constexpr,
+                AFFINE: tl.constexpr, PARTS: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr,
+                PDL: tl.constexpr):
         """Token row m (horizon step j) of one stream, whose action vector (N features, fp32)
         is at act_ptr: see :func:`_io_kernel`. Rounds to the weights' dtype where the model's
         own input / output work does (its encoder / head inputs and outputs, the positions)."""
@@ -570,8 +528,8 @@ if triton is not None:
         _enter(PDL)
         a = tl.load(act_ptr + n, mask=nn, other=0.0)
         if DECODE:  # output norm, adaLN by the time embedding, head, Euler update, prefix
-            if FOLD:  # the last layer's split-K sums (Blocks.atomic 2, 3)
-                x = _fold_row(x_ptr, fix_ptr, ws_ptr, m, d, dd, D, FOLD, PARTS)
+            if PARTS:  # the last layer's FFN down partials
+                x = _fold_row(x_ptr, ws_ptr, m, d, dd, D, PARTS)
             else:
                 x = tl.load(x_ptr + m * D + d, mask=dd, other=0.0)
             x = x.to(wdt).to(tl.float32)
@@ -602,12 +560,11 @@ if triton is not None:
             tl.store(h_ptr + m * D + d, g.to(h_ptr.dtype.element_ty), mask=dd)
 
     @triton.jit
-    def _io_kernel(x_ptr, fix_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, hw1,
-                   hb1, ew1, eb1, pos_ptr, act0, act1, pre0, pre1, dt_ptr, mod_ptr, stride_modm,
+    def _io_kernel(x_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0, hw1, hb1,
+                   ew1, eb1, pos_ptr, act0, act1, pre0, pre1, dt_ptr, mod_ptr, stride_modm,
                    modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, B0, N0, N1, Na, P, D,
                    DECODE: tl.constexpr, ENCODE: tl.constexpr, AFFINE: tl.constexpr,
-                   FOLD: tl.constexpr, PARTS: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr,
-                   PDL: tl.constexpr):
+                   PARTS: tl.constexpr, BD: tl.constexpr, BN: tl.constexpr, PDL: tl.constexpr):
         """The work between two Euler steps, one program per action token row m = b * Na + j
         (every op in it is row-local). DECODE: x (M, D) fp32, the last layer's residual stream
         -> output LayerNorm modulated by emb (M, D) + omod (2, D) -> head -> velocity v;
@@ -615,33 +572,31 @@ if triton is not None:
         vectors (B_s, Na, N_s) of the rows' stream are updated in place. ENCODE: the action
         vector -> encoder + position -> x, and x -> layer 0's first LayerNorm (``n1``,
         modulated by columns 0 / 1 of mod (M, 6 D) + modp (6, D)) -> h (M, D), the next
-        step's first GEMM input. FOLD (with DECODE): the last GEMM's split-K sums are folded
-        into x first (:func:`_fold_row`). Rows b < B0 are stream 0's (weights hw0 ...), the rest stream
+        step's first GEMM input. PARTS > 0 (with DECODE): the last GEMM's split-K partials
+        are added into x first (:func:`_fold_row`). Rows b < B0 are stream 0's (weights hw0 ...), the rest stream
         1's."""
         m = tl.program_id(0)
         b = m // Na
         j = m % Na
         if b < B0:
-            _io_row(m, j, x_ptr, fix_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0,
-                    eb0, pos_ptr, act0 + m * N0, pre0 + m * N0, dt_ptr, mod_ptr,
-                    stride_modm, modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N0, D, P, DECODE,
-                    ENCODE, AFFINE, FOLD, PARTS, BD, BN, PDL)
+            _io_row(m, j, x_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw0, hb0, ew0, eb0,
+                    pos_ptr, act0 + m * N0, pre0 + m * N0, dt_ptr, mod_ptr, stride_modm,
+                    modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N0, D, P, DECODE, ENCODE, AFFINE,
+                    PARTS, BD, BN, PDL)
         else:
             r = m - B0 * Na
-            _io_row(m, j, x_ptr, fix_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw1, hb1, ew1,
-                    eb1, pos_ptr, act1 + r * N1, pre1 + r * N1, dt_ptr, mod_ptr,
-                    stride_modm, modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N1, D, P, DECODE,
-                    ENCODE, AFFINE, FOLD, PARTS, BD, BN, PDL)
+            _io_row(m, j, x_ptr, ws_ptr, emb_ptr, omod_ptr, out_eps, hw1, hb1, ew1, eb1,
+                    pos_ptr, act1 + r * N1, pre1 + r * N1, dt_ptr, mod_ptr, stride_modm,
+                    modp_ptr, n1w_ptr, n1b_ptr, n1_eps, h_ptr, N1, D, P, DECODE, ENCODE, AFFINE,
+                    PARTS, BD, BN, PDL)
 
 
 class _Workspace:
     """Buffers of one (rows M, device) shape, kept across calls (fixed addresses for graphs).
-    ``ws_floats``: fp32 split-K partials per row (the largest splits x N of the step's GEMMs);
-    ``tiles``: split-K counters (the most output tiles of one split GEMM); ``fix``: int64
-    split-K sums (``Blocks.atomic`` 2)."""
+    ``ws_floats``: fp32 split-K partials per row (the largest splits x N of the step's
+    GEMMs)."""
 
-    def __init__(self, M: int, m, dtype: torch.dtype, dev: torch.device, ws_floats: int,
-                 tiles: int):
+    def __init__(self, M: int, m, dtype: torch.dtype, dev: torch.device, ws_floats: int):
         A = m.heads * m.head_dim
         self.h = torch.empty(M, m.action_dim, dtype=dtype, device=dev)  # LayerNorm outputs
         self.x = torch.empty(M, m.action_dim, dtype=torch.float32, device=dev)  # integrate's
@@ -649,10 +604,6 @@ class _Workspace:
         self.o = torch.empty(M, A, dtype=dtype, device=dev)
         self.f = torch.empty(M, m.action_ffn, dtype=dtype, device=dev)
         self.ws = torch.empty(M * ws_floats, dtype=torch.float32, device=dev)
-        self.locks = torch.zeros(tiles, dtype=torch.int32, device=dev)  # kernels re-zero
-        # Blocks.atomic=2: the split-K GEMMs' int64 fixed-point sums not yet folded into the
-        # residual; every fold zeroes what it folded
-        self.fix = torch.zeros(M, m.action_dim, dtype=torch.int64, device=dev)
 
 
 @dataclass(frozen=True)
@@ -775,35 +726,32 @@ class FusedActionStep:
         if key not in self._ws:
             split = [s for s in self._plan(M).values() if s.split > 1]
             floats = max([s.split * s.cols for s in split], default=1)
-            tiles = max([s.n_tiles * s.m_tiles for s in split], default=1)
-            self._ws[key] = _Workspace(M, self.m, dtype, dev, floats, tiles)
+            self._ws[key] = _Workspace(M, self.m, dtype, dev, floats)
         return self._ws[key]
 
     # --- kernels ------------------------------------------------------------------------------
-    def _fold_mode(self, x, ws, parts: int) -> int:
-        """The FOLD of a kernel that reads x after a residual GEMM of ``parts`` K splits (0:
-        none, or no GEMM since the last fold); ws None: nothing to fold."""
-        mode = self.blocks.atomic if ws is not None and self.blocks.atomic >= 2 else 0
-        if mode == 3 and parts <= 1:  # one split wrote x itself
+    def _parts(self, x, shape: _Launch | None) -> int:
+        """How many split-K partials a kernel that reads x must add in first: those of the
+        residual GEMM ``shape`` run since x was last read (None: none), unless it added into
+        x itself (one split, or ``Blocks.atomic``)."""
+        if shape is None or shape.split == 1 or self.blocks.atomic:
             return 0
-        if mode and (ws.fix.shape != x.shape or not x.is_contiguous()):
-            raise ValueError(f"folding split-K sums {tuple(ws.fix.shape)} needs a dense "
-                             f"residual of that shape, got {tuple(x.shape)} strides "
+        if not x.is_contiguous():
+            raise ValueError(f"adding split-K partials needs a dense residual, got strides "
                              f"{x.stride()}")
-        return mode
+        return shape.split
 
-    def _ln(self, x, mod, modp, ln, out, sh, sc, ws=None, parts: int = 0):
-        """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]; with ``ws``
-        (the workspace) the last residual GEMM's split-K sums (``parts`` splits) are folded
-        into x first (``Blocks.atomic`` 2, 3)."""
+    def _ln(self, x, mod, modp, ln, out, sh, sc, ws=None, after: _Launch | None = None):
+        """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]; ``after``:
+        the residual GEMM run since x was last read, whose split-K partials (in the workspace
+        ``ws``) are added into x first."""
         M, K = x.shape
         w = getattr(ln, "weight", None)
-        fold = self._fold_mode(x, ws, parts)
+        parts = self._parts(x, after)
         _ln_mod_kernel[(M,)](
-            x, x.stride(0), x if ws is None else ws.fix, x if ws is None else ws.ws, mod,
-            mod.stride(0), modp, x if w is None else w, x if w is None else ln.bias, out,
-            out.stride(0), K, ln.eps, SH=sh, SC=sc, AFFINE=w is not None, FOLD=fold,
-            PARTS=parts if fold == 3 else 0, BK=_pow2(K),
+            x, x.stride(0), x if ws is None else ws.ws, mod, mod.stride(0), modp,
+            x if w is None else w, x if w is None else ln.bias, out, out.stride(0), K, ln.eps,
+            SH=sh, SC=sc, AFFINE=w is not None, PARTS=parts, BK=_pow2(K),
             num_warps=self.blocks.ln_warps, **self._launch)
 
     def _attn_args(self, k, v, km, Nq: int, Nk: int) -> dict:
@@ -835,8 +783,8 @@ class FusedActionStep:
         N = lin.weight.shape[0]
         bl, s = self.blocks, shape
         _matmul_residual_kernel[(s.n_tiles, s.m_tiles, s.split)](
-            a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), ws.fix, mod, mod.stride(0),
-            modp, ws.ws, ws.locks, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bl.atomic,
+            a, a.stride(0), lin.weight, lin.bias, x, x.stride(0), mod, mod.stride(0), modp,
+            ws.ws, M, N, K, s.k_split, G=gate, SPLIT=s.split, ATOMIC=bool(bl.atomic),
             BM=s.bm, BN=s.bn, BK=bl.bk, num_warps=bl.num_warps,
             num_stages=bl.num_stages, **self._gemm)
 
@@ -881,31 +829,29 @@ class FusedActionStep:
         """Every action layer on the fp32 residual stream x (M, D), in place. ``first_ln``
         False: ws.h already holds layer 0's first LayerNorm (``integrate``'s I/O kernel)."""
         plan, n_ctx = self._plan(x.shape[0]), cache.n_ctx
-        fws = ws if self.blocks.atomic >= 2 else None  # the LayerNorms fold split-K sums
-        parts = 0  # K splits of the residual GEMM not yet folded
+        last = None  # the residual GEMM whose split-K partials x still lacks
         for i, layer in enumerate(self.model.layers):
             if wait_layer is not None and i:
                 wait_layer(i)
             ex, p = layer.action, layer.action.modulation  # p: the layer's own (6, D)
             kc, vc = cache.k[i], cache.v[i]
             if i or first_ln:
-                self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, fws, parts)
+                self._ln(x, mod, p, ex.norm1, ws.h, 0, 1, ws, last)
             self._qkv(ex, ws.h, ws, kc, vc, n_ctx, Na, plan["qkv"])
             self._attention(ws.q, ws.o, B, self._attn_args(kc, vc, None, Na, n_ctx + Na), n_ctx,
                             self.m.causal_actions, n_ctx)
             self._residual(ws.o, ex.o, x, mod, p, ws, 2, plan["o"])
             if ex.cross:
-                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, fws, plan["o"].split)
+                self._ln(x, mod, p, ex.norm_x, ws.h, -1, -1, ws, plan["o"])
                 ck, cv = cache.ck[i], cache.cv[i]
                 self._matmul(ws.h, ex.cq, ws.q, False, plan["cq"])
                 self._attention(ws.q, ws.o, B, self._attn_args(ck, cv, kmask, Na, ck.shape[2]),
                                 0, False, ck.shape[2])
                 self._residual(ws.o, ex.co, x, mod, p, ws, -1, plan["co"])
-            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, fws,
-                     plan["co" if ex.cross else "o"].split)
+            self._ln(x, mod, p, ex.norm2, ws.h, 3, 4, ws, plan["co" if ex.cross else "o"])
             self._matmul(ws.h, ex.ffn[0], ws.f, True, plan["up"])
             self._residual(ws.f, ex.ffn[2], x, mod, p, ws, 5, plan["down"])
-            parts = plan["down"].split
+            last = plan["down"]
 
     @torch.no_grad()
     def __call__(self, cache, actions: dict[str, torch.Tensor], act_sigma: torch.Tensor,
@@ -931,13 +877,9 @@ class FusedActionStep:
         self._check_cache(cache, Na)
         ws = self._workspace(B * Na, emb_a.dtype, x.device)
         self._layers(cache, x, mod, kmask, ws, B, Na, wait_layer)
-        mode = self._fold_mode(x, ws, self._plan(x.shape[0])["down"].split)
-        if mode == 2:  # the last layer's FFN sums, which no LayerNorm folded
-            x += ws.fix.to(torch.float32) * (1.0 / FIX_SCALE)
-            ws.fix.zero_()
-        elif mode == 3:
-            for part in ws.ws[:self._plan(x.shape[0])["down"].split * x.numel()].view(-1, *x.shape):
-                x += part
+        parts = self._parts(x, self._plan(x.shape[0])["down"])
+        for part in ws.ws[:parts * x.numel()].view(-1, *x.shape):  # the last FFN's, in order
+            x += part
         return self._outputs(x, emb_a, counts)
 
     # --- the sampler's loop ------------------------------------------------------------------
@@ -954,18 +896,17 @@ class FusedActionStep:
         w1 = getattr(n1, "weight", None)
         M, D = x.shape
         anchor = x if mod is None else mod
-        # DECODE follows the last layer's FFN down GEMM: its split-K sums are folded first
-        parts = self._plan(M)["down"].split if emb is not None else 0
-        fold = self._fold_mode(x, ws, parts) if emb is not None else 0
+        # DECODE follows the last layer's FFN down GEMM: its split-K partials are added first
+        parts = self._parts(x, self._plan(M)["down"]) if emb is not None else 0
         _io_kernel[(M,)](
-            x, ws.fix, ws.ws, x if emb is None else emb, model.action_out_mod,
+            x, ws.ws, x if emb is None else emb, model.action_out_mod,
             model.action_out_norm.eps,
             *sets[0][:4], *sets[1][:4], model.action_pos, sets[0][4], sets[1][4], sets[0][5],
             sets[1][5], dt, anchor, anchor.stride(0), model.layers[0].action.modulation,
             x if w1 is None else w1, x if w1 is None else n1.bias, n1.eps, ws.h, B0,
             sets[0][0].shape[0], sets[1][0].shape[0], Na, P, D,
             DECODE=emb is not None, ENCODE=mod is not None, AFFINE=w1 is not None,
-            FOLD=fold, PARTS=parts if fold == 3 else 0, BD=_pow2(D), BN=_pow2(max(t[0].shape[0] for t in sets)),
+            PARTS=parts, BD=_pow2(D), BN=_pow2(max(t[0].shape[0] for t in sets)),
             num_warps=self.blocks.io_warps, **self._launch)
 
     @torch.no_grad()

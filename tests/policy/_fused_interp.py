@@ -141,9 +141,10 @@ def check_integrate() -> None:
     (so the prefix is really imposed by the kernel), and bad shapes are refused."""
     from uniwam_policy.flow import inference_sigmas
 
-    # both streams with each deterministic split-K sum (the second folded by the I/O kernel)
-    for counts, blocks in ((COUNTS, Blocks(atomic=0)), (COUNTS, Blocks(atomic=2)),
-                           (COUNTS, Blocks(atomic=3)), ({"nav": 2}, Blocks())):
+    # both streams with the default tiles and with every residual GEMM in several splits (the
+    # last one's partials added by the I/O kernel), then fp32-atomic split-K; one stream
+    for counts, blocks in ((COUNTS, Blocks()), (COUNTS, Blocks(bk=16, bn=16)),
+                           (COUNTS, Blocks(atomic=1)), ({"nav": 2}, Blocks())):
         cfg, m, inp, args = _setup(counts=counts)
         H, S, P = cfg.model.horizon, 3, 2
         ref_cache, cache = m.prefill(**args, reserve=H), m.prefill(**args, reserve=H)
@@ -170,9 +171,6 @@ def check_integrate() -> None:
             err = float((out[s] - ref[s]).abs().max())
             assert err < 5e-5, f"{counts} {blocks} {s}: integrate vs eager max |diff| {err}"
             assert torch.equal(out[s][:, :P], prefix[s][:, :P]), f"{s}: prefix not imposed"
-        if blocks.atomic == 2:
-            (ws,) = step._ws.values()  # the folds leave no sums for the next call
-            assert int(ws.fix.abs().sum()) == 0
         wrong = run(P - 1)  # the row at P-1 is then integrated, not committed
         assert max(float((wrong[s] - ref[s]).abs().max()) for s in ref) > 1e-3
     x = {s: v.clone() for s, v in noise.items()}
@@ -256,53 +254,46 @@ def check_time_terms() -> None:
 
 
 @torch.no_grad()
-def check_fixed_point() -> None:
-    """``Blocks(atomic=2)``'s residual GEMM in several splits, then its fold by the next
-    LayerNorm: the int64 fixed-point sums equal the float64 sum to within the rounding of the
-    fp32 parts; a part past the fixed point's range still lands in full (by the fp32
-    fallback); a NaN part makes the element NaN instead of vanishing into an integer; the
-    LayerNorm then normalizes the folded row; and the fold leaves the sums zeroed, so the
-    next GEMM (or CUDA-graph replay) starts from zero."""
-    from uniwam_policy.fused import FIX_RANGE
-
+def check_split_fold() -> None:
+    """The deterministic split-K: a residual GEMM in several splits leaves x as it was and
+    stores one gated partial a split; the LayerNorm after adds them into x in split order (the
+    float64 sum to fp32 rounding; a NaN part stays NaN) and normalizes the summed row; a
+    LayerNorm told of no GEMM since adds nothing."""
     cfg, m, inp, args = _setup(ONE)
-    step = FusedActionStep(m, Blocks(atomic=2, bk=16, bn=16))
+    step = FusedActionStep(m, Blocks(bk=16, bn=16))
     D, A = cfg.model.action_dim, cfg.model.heads * cfg.model.head_dim
     M = 24
     g = torch.Generator().manual_seed(7)
     lin = torch.nn.Linear(A, D)
     lin.weight.copy_(torch.randn(D, A, generator=g) * 0.2)
     lin.bias.copy_(torch.randn(D, generator=g))
-    lin.bias[3] = 4 * FIX_RANGE  # every split 0 part of column 3 is out of range
-    lin.weight[5, 0] = float("nan")  # column 5's parts of split 0 are NaN
+    lin.weight[5, 0] = float("nan")  # column 5: split 0's part is NaN
     a = torch.randn(M, A, generator=g)
     x0 = torch.randn(M, D, generator=g) * 3
     plan = step._plan(M)["o"]
-    assert plan.split >= 3, plan  # several int64 parts per element
+    assert plan.split >= 3, plan  # several partials per element
     ws = step._workspace(M, torch.float32, a.device)
     x = x0.clone()
-    mod = torch.zeros(M, 6 * D)
-    modp = torch.zeros(6, D)
-    step._residual(a, lin, x, mod, modp, ws, -1, plan)
-    assert bool(ws.fix.ne(0).any()), "no fixed-point sums were made"
-    assert torch.equal(x[:, :3], x0[:, :3]), "in-range parts went into x, not the int64 sums"
+    mod, modp = torch.zeros(M, 6 * D), torch.zeros(6, D)
+    mod[:, 2 * D:3 * D] = torch.rand(M, D, generator=g) + 0.5  # the gate (column block 2)
+    step._residual(a, lin, x, mod, modp, ws, 2, plan)
+    assert torch.equal(x, x0), "a split GEMM wrote x before the next reader added its partials"
     ln = torch.nn.LayerNorm(D, elementwise_affine=False)
     h = torch.empty(M, D)
-    step._ln(x, mod, modp, ln, h, -1, -1, ws)
-    want = x0.double() + a.double() @ lin.weight.double().t() + lin.bias.double()
+    step._ln(x, mod, modp, ln, h, -1, -1, ws, plan)
+    gate = mod[:, 2 * D:3 * D].double()
+    want = x0.double() + gate * (a.double() @ lin.weight.double().t() + lin.bias.double())
     ok = torch.ones(D, dtype=torch.bool)
     ok[5] = False
     err = float((x[:, ok].double() - want[:, ok]).abs().max())
-    assert err < 1e-4 * float(want[:, ok].abs().max()), f"folded sums off by {err}"
-    assert bool(x[:, 5].isnan().all()), "a NaN part vanished in the fixed point"
-    err3 = float((x[:, 3].double() - want[:, 3]).abs().max())
-    assert err3 <= 4.0, f"out-of-range column off by {err3}"  # 2 ulps of fp32 at 1.7e7
-    assert int(ws.fix.abs().sum()) == 0, "the fold left sums behind"
-    x[:, 5] = 0.0  # the NaN column spoils every row's norm: compare the rest with it zeroed
-    h2 = torch.empty(M, D)
-    step._ln(x, mod, modp, ln, h2, -1, -1, ws)
-    assert torch.allclose(h2, torch.nn.functional.layer_norm(x, (D,)), atol=1e-5)
+    assert err < 1e-5 * float(want[:, ok].abs().max()), f"summed partials off by {err}"
+    assert bool(x[:, 5].isnan().all()), "a NaN partial was lost"
     assert bool(h.isnan().all()), "the LayerNorm of a NaN row is not NaN"
+    x[:, 5] = 0.0
+    before = x.clone()
+    step._ln(x, mod, modp, ln, h, -1, -1, ws, None)  # no GEMM since: the partials stay out
+    assert torch.equal(x, before)
+    assert torch.allclose(h, torch.nn.functional.layer_norm(x, (D,)), atol=1e-5)
 
 
 @torch.no_grad()
@@ -393,13 +384,10 @@ CASES = {
     "atomic": lambda: check_step(None, Blocks(atomic=1), repeatable=False),
     # small K pieces: every residual GEMM in several atomic splits
     "atomic_splits": lambda: check_step(ONE, Blocks(atomic=1, bk=16, bn=16), repeatable=False),
-    # int64 fixed-point split-K, folded by the next LayerNorm / the step's end: repeatable
-    "fixed": lambda: check_step(None, Blocks(atomic=2), packed=True),
-    "fixed_splits": lambda: check_step(ONE, Blocks(atomic=2, bk=16, bn=16)),
-    "fixed_point": check_fixed_point,
-    # fp32 partials of every split, summed in split order by the next LayerNorm / step's end
-    "parts": lambda: check_step(None, Blocks(atomic=3), packed=True),
-    "parts_splits": lambda: check_step(ONE, Blocks(atomic=3, bk=16, bn=16)),
+    # every residual GEMM in several splits, their partials added by the next LayerNorm and
+    # the step's end: repeatable
+    "fold_splits": lambda: check_step(ONE, Blocks(bk=16, bn=16)),
+    "split_fold": check_split_fold,
     # a head dim that is no power of two (as the small preset's 48): QKV tiles wider than a
     # head, cross-q tiles that do not nest with heads
     # operands loaded before the PDL wait: context key blocks (several, in blocks of 16, for

@@ -28,7 +28,8 @@ def _run(*cases: str) -> subprocess.CompletedProcess:
 def test_fused_step_matches_the_model():
     """Default tiles (split-K with its deterministic reduction), a single split, token rows in
     several tiles (and several deterministic splits), fp32-atomic split-K with few and many
-    splits, int64 fixed-point split-K (repeatable; its sums, range fallback, NaNs and fold), a head dim that is no power of two (QKV tiles wider than a head, as in the small
+    splits, the deterministic split-K's partials added by the next LayerNorm (in split order, NaNs
+    kept, nothing when no GEMM ran since), a head dim that is no power of two (QKV tiles wider than a head, as in the small
     preset), a layer without cross-attention / causal mask / qk-norm, attention programs of
     16 query rows in three blocks (the causal one skipping key blocks), operands loaded
     before the PDL wait (context key blocks, epilogue vectors) with each split-K and without
@@ -38,8 +39,8 @@ def test_fused_step_matches_the_model():
     model's prefill, a 3-step Euler loop with a committed prefix, the same loop as
     ``integrate`` (its I/O kernel between steps) for two streams and one, the fused sampler's
     loop with and without that kernel, steps given batched time terms, and the errors for what the kernels do not support."""
-    cases = ("default", "one_split", "row_tiles", "atomic", "atomic_splits", "fixed",
-             "fixed_splits", "fixed_point", "preload",
+    cases = ("default", "one_split", "row_tiles", "atomic", "atomic_splits", "fold_splits",
+             "split_fold", "preload",
              "preload_det", "preload_plain", "gemm_tiles", "no_preload", "hd24", "plain",
              "attn_q_blocks", "wait_layer", "prefill_gemm", "prefill_split", "euler", "integrate",
              "sampler", "time_terms", "errors")
@@ -81,8 +82,8 @@ def test_tile_specs():
     for bad in ("bq=3", "bn", "bn=x"):
         with pytest.raises(ValueError, match=f"tile spec item '{bad}'.*'bm'"):
             Blocks.from_spec(bad)
-    with pytest.raises(ValueError, match=r"Blocks.atomic must be one of \(0, 1, 2\), got 3"):
-        Blocks.from_spec("atomic=3")
+    with pytest.raises(ValueError, match=r"Blocks.atomic must be one of \(0, 1\), got 2"):
+        Blocks.from_spec("atomic=2")
 
 
 def test_refuses_weights_the_kernels_would_misread():

@@ -25,7 +25,7 @@ def case(fc):
 def test_default_and_fastest_tiles_compile_and_pipeline_for_sm90(fc, case):
     from uniwam_policy.fused import Blocks
 
-    for blocks in (Blocks(), Blocks(bn=64, atomic=1), Blocks(atomic=2), Blocks(bn=64, atomic=2)):
+    for blocks in (Blocks(), Blocks(bn=64, atomic=1), Blocks(bn=32)):
         log = fc.record_launches(case, blocks)
         # one action layer: 3 LayerNorms, QKV, 2 attentions, cross-q, FFN up, 3 residual GEMMs
         assert len(log) == 11, [fn.fn.__name__ for fn, *_ in log]
@@ -40,9 +40,11 @@ def test_default_and_fastest_tiles_compile_and_pipeline_for_sm90(fc, case):
         qkv = next(r for r in rows if r["kernel"] == "_qkv_kernel")
         assert qkv["grid"] == [72, 1]  # a program per head of q, k and v; 64 rows in one tile
         split = [r for r in rows if r["kernel"] == "_matmul_residual_kernel"]
-        assert {r["constexprs"]["ATOMIC"] for r in split} == {blocks.atomic}
-        lns = [r for r in rows if r["kernel"] == "_ln_mod_kernel"]  # atomic 2: they fold
-        assert {r["constexprs"]["FOLD"] for r in lns} == {blocks.atomic == 2}
+        assert {r["constexprs"]["ATOMIC"] for r in split} == {bool(blocks.atomic)}
+        # the deterministic split-K: the LayerNorms after the o and cross-o GEMMs add their
+        # partials (layer 0's first follows no GEMM); with atomics none does
+        parts = sorted(r["constexprs"]["PARTS"] for r in rows if r["kernel"] == "_ln_mod_kernel")
+        assert parts[0] == 0 and (parts[-1] > 1) == (not blocks.atomic), parts
 
 
 def test_a_spec_past_the_shared_memory_is_named(fc, case):
@@ -65,11 +67,11 @@ def test_unpipelined_gemms_are_flagged(fc):
 
 
 def test_spills_are_reported(fc, case):
-    """The deterministic split-K at 64-column tiles runs out of registers in the residual
-    GEMMs that sum 8 or more partials (one reason it is slower than bn=32 on the GPU)."""
+    """Residual GEMM tiles of 128 columns in 2 warps run out of registers (the accumulator alone
+    takes 128 a thread)."""
     from uniwam_policy.fused import Blocks
 
-    log = [launch for launch in fc.record_launches(case, Blocks(bn=64))
+    log = [launch for launch in fc.record_launches(case, Blocks(bn=128, num_warps=2))
            if launch[0].fn.__name__ == "_matmul_residual_kernel"]
     rows = fc.compile_launches(log)
     assert len(rows) == 3 and any(r["spill_bytes"] for r in rows), rows
