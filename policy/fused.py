@@ -12,10 +12,11 @@ atomic=1``):
 2. QKV GEMM with bias and per-head q/k RMSNorm in its epilogue, which writes q to a buffer and
    k/v straight into the static KV cache's action slots;
 3. attention of the action tokens over [context | action slots], causal over the actions;
-4. output GEMM (split-K) whose epilogue adds the gated result into the residual stream;
+4. output GEMM (split-K) whose gated result goes into the residual stream (below);
 5.-8. the same four for the text/state cross-attention (affine LayerNorm, no gate);
 9. LayerNorm + modulation; 10. FFN up GEMM -> GELU (tanh); 11. FFN down GEMM (split-K) -> gated
-   residual.
+   residual, its partials added by the next layer's first LayerNorm (or, after the last layer,
+   the I/O kernel or the step's end).
 
 Split-K is deterministic by default: every split stores its gated fp32 partial tile, and the
 next kernel to read the residual stream (the LayerNorm after, the I/O kernel between Euler
@@ -26,10 +27,14 @@ change from run to run. Measured on one H100 (``benchmarks/results/split_sums_20
 run 3; paper preset, the whole call): partials summed by the next reader 22.77 ms, fp32
 atomics 22.18 ms, and the reduction this replaced, in which the split that arrived last at a
 tile's counter summed the partials (a counter round trip and a serial tail in every split GEMM),
-24.95 ms. Also tried there and removed: int64 fixed-point atomics (integer adds commute, so
-also repeatable) folded by the next reader, 23.98 ms at 32-column tiles and 24.96 ms at 64 (a
-64-bit red costs more than an fp32 one); 16 K splits of 64 columns 25.24 ms (two waves of 128
-KB programs); the fold's partials loaded one after another, 22.86-22.93 ms (run 2).
+24.95 ms; 16 K splits of 64 columns 25.24 ms (two waves of 128 KB programs). Tried on other
+machines and removed (code at f4a6ea0): int64 fixed-point atomics (integer adds commute, so also
+repeatable) folded by the next reader, 23.98 ms at 32-column tiles and 24.96 ms at 64 against
+22.03 for fp32 atomics (run 1: a 64-bit red costs more than an fp32 one); the fold's partials
+loaded one after another, 22.86-22.93 ms against 21.97 (run 2). One step
+(run 5): 1.57-1.59 ms, fp32 atomics 1.51; 96 or 64 programs a split GEMM 1.59 / 1.60, the
+LayerNorms in 16 / 4 warps 1.57 / 1.63. The whole call on the default again (run 4): 22.77-22.80
+ms, atomics 22.26-22.27; ``paper-noax`` 18.05-18.06 against 17.65-17.71 ms.
 
 Tried and removed, each slower on the GPU (``benchmarks/results/fused_H100.json``,
 ``fused_overlap_2026-12-22.json``; the code is in the history at 1aa1bd8, 38846bc and

@@ -44,7 +44,9 @@ by default): the work between two steps (heads, update, prefix, encoders, the ne
 LayerNorm) is one kernel, and with ``overlap_first_step`` all ten steps run on the side stream,
 the first one's layers each waiting for its K/V. Measured on an H100 (2026-12-24,
 ``benchmarks/results/io_kernel_2026-12-24.json``): the paper call with ``[bn=64,atomic=1]``
-22.20-22.24 -> 21.97-22.05 ms, with the defaults 24.86-24.99 -> 24.76-24.87 ms.
+22.20-22.24 -> 21.97-22.05 ms, with the defaults 24.86-24.99 -> 24.76-24.87 ms; the defaults then
+22.77-22.80 ms, with the deterministic split-K's partials added by the next reader of the
+residual (``benchmarks/results/split_sums_2026-12-24.json``, ``policy/fused.py``).
 
 Static KV (``static_kv=True``, implied by the last five modes): the prefill allocates each
 layer's K/V with the action slots after the context and every Euler step overwrites those
