@@ -578,8 +578,8 @@ if triton is not None:
         vector -> encoder + position -> x, and x -> layer 0's first LayerNorm (``n1``,
         modulated by columns 0 / 1 of mod (M, 6 D) + modp (6, D)) -> h (M, D), the next
         step's first GEMM input. PARTS > 0 (with DECODE): the last GEMM's split-K partials
-        are added into x first (:func:`_fold_row`). Rows b < B0 are stream 0's (weights hw0 ...), the rest stream
-        1's."""
+        are added into x first (:func:`_fold_row`). Rows b < B0 are stream 0's (weights
+        hw0 ...), the rest stream 1's."""
         m = tl.program_id(0)
         b = m // Na
         j = m % Na
@@ -753,6 +753,8 @@ class FusedActionStep:
         M, K = x.shape
         w = getattr(ln, "weight", None)
         parts = self._parts(x, after)
+        if parts and ws is None:
+            raise ValueError("adding split-K partials needs the workspace that holds them")
         _ln_mod_kernel[(M,)](
             x, x.stride(0), x if ws is None else ws.ws, mod, mod.stride(0), modp,
             x if w is None else w, x if w is None else ln.bias, out, out.stride(0), K, ln.eps,
@@ -904,8 +906,7 @@ class FusedActionStep:
         # DECODE follows the last layer's FFN down GEMM: its split-K partials are added first
         parts = self._parts(x, self._plan(M)["down"]) if emb is not None else 0
         _io_kernel[(M,)](
-            x, ws.ws, x if emb is None else emb, model.action_out_mod,
-            model.action_out_norm.eps,
+            x, ws.ws, x if emb is None else emb, model.action_out_mod, model.action_out_norm.eps,
             *sets[0][:4], *sets[1][:4], model.action_pos, sets[0][4], sets[1][4], sets[0][5],
             sets[1][5], dt, anchor, anchor.stride(0), model.layers[0].action.modulation,
             x if w1 is None else w1, x if w1 is None else n1.bias, n1.eps, ws.h, B0,

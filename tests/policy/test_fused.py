@@ -28,22 +28,22 @@ def _run(*cases: str) -> subprocess.CompletedProcess:
 def test_fused_step_matches_the_model():
     """Default tiles (split-K with its deterministic reduction), a single split, token rows in
     several tiles (and several deterministic splits), fp32-atomic split-K with few and many
-    splits, the deterministic split-K's partials added by the next LayerNorm (in split order, NaNs
-    kept, nothing when no GEMM ran since), a head dim that is no power of two (QKV tiles wider than a head, as in the small
-    preset), a layer without cross-attention / causal mask / qk-norm, attention programs of
-    16 query rows in three blocks (the causal one skipping key blocks), operands loaded
-    before the PDL wait (context key blocks, epilogue vectors) with each split-K and without
-    qk-norm or gates, per-GEMM tiles, nothing loaded before the wait (the first defaults), a step that
-    may read layer i's cache only after its ``wait_layer(i)`` hook, benchmarks/prefill_gemm.py's
-    hand launch of the GEMM kernel, the two-stream prefill's head-split kernel against the
-    model's prefill, a 3-step Euler loop with a committed prefix, the same loop as
-    ``integrate`` (its I/O kernel between steps) for two streams and one, the fused sampler's
-    loop with and without that kernel, steps given batched time terms, and the errors for what the kernels do not support."""
+    splits, the deterministic split-K's partials added by the next LayerNorm (in split order,
+    NaNs kept, nothing when no GEMM ran since), a head dim that is no power of two (QKV tiles
+    wider than a head, as in the small preset), a layer without cross-attention / causal mask /
+    qk-norm, attention programs of 16 query rows in three blocks (the causal one skipping key
+    blocks), operands loaded before the PDL wait (context key blocks, epilogue vectors) with
+    each split-K and without qk-norm or gates, per-GEMM tiles, nothing loaded before the wait
+    (the first defaults), a step that may read layer i's cache only after its
+    ``wait_layer(i)`` hook, benchmarks/prefill_gemm.py's hand launch of the GEMM kernel, the
+    two-stream prefill's head-split kernel against the model's prefill, a 3-step Euler loop
+    with a committed prefix, the same loop as ``integrate`` (its I/O kernel between steps) for
+    two streams and one, the fused sampler's loop with and without that kernel, steps given
+    batched time terms, and the errors for what the kernels do not support."""
     cases = ("default", "one_split", "row_tiles", "atomic", "atomic_splits", "fold_splits",
-             "split_fold", "preload",
-             "preload_det", "preload_plain", "gemm_tiles", "no_preload", "hd24", "plain",
-             "attn_q_blocks", "wait_layer", "prefill_gemm", "prefill_split", "euler", "integrate",
-             "sampler", "time_terms", "errors")
+             "split_fold", "preload", "preload_det", "preload_plain", "gemm_tiles",
+             "no_preload", "hd24", "plain", "attn_q_blocks", "wait_layer", "prefill_gemm",
+             "prefill_split", "euler", "integrate", "sampler", "time_terms", "errors")
     r = _run(*cases)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.split() == [w for c in cases for w in ("ok", c)], r.stdout
