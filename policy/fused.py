@@ -157,6 +157,8 @@ class Blocks:
     attn_stages: int = 1
     attn_warps: int = 4
     ln_warps: int = 8
+    # 1: each LayerNorm loads its affine weights and modulation before the PDL wait
+    ln_pre: int = 0
     attn_bq: int = 16  # query rows of an attention program (0: all of a head's, one program)
     # 1: the sampler runs its Euler steps through ``FusedActionStep.integrate``, the work
     # between two steps (output norm, heads, update, prefix, encoders, layer 0's first
@@ -187,7 +189,7 @@ class Blocks:
             if v < 16 or v & (v - 1):
                 raise ValueError(f"Blocks.{name} must be a power of two >= 16, got {v}")
         for name, valid in (("atomic", (0, 1)), ("kv_preload", (0, 1, 2)), ("pre_epi", (0, 1)),
-                            ("io_kernel", (0, 1))):
+                            ("ln_pre", (0, 1)), ("io_kernel", (0, 1))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"Blocks.{name} must be one of {valid}, got "
                                  f"{getattr(self, name)}")
@@ -243,18 +245,45 @@ if triton is not None:
         return x
 
     @triton.jit
+    def _ln_operands(m, k, kk, K, mod_ptr, stride_modm, modp_ptr, lnw_ptr, lnb_ptr,
+                     SH: tl.constexpr, SC: tl.constexpr, AFFINE: tl.constexpr):
+        """fp32 (BK,) vectors of row m's LayerNorm: affine weight and bias (ones / zeros
+        without AFFINE), adaLN shift and scale (zeros for SH < 0)."""
+        if AFFINE:
+            w = _vec(lnw_ptr, k, kk)
+            b = _vec(lnb_ptr, k, kk)
+        else:
+            w = tl.full(k.shape, 1.0, dtype=tl.float32)
+            b = tl.zeros(k.shape, dtype=tl.float32)
+        if SH >= 0:
+            row = mod_ptr + m * stride_modm
+            sh = _vec(row + SH * K, k, kk) + _vec(modp_ptr + SH * K, k, kk)
+            sc = _vec(row + SC * K, k, kk) + _vec(modp_ptr + SC * K, k, kk)
+        else:
+            sh = tl.zeros(k.shape, dtype=tl.float32)
+            sc = tl.zeros(k.shape, dtype=tl.float32)
+        return w, b, sh, sc
+
+    @triton.jit
     def _ln_mod_kernel(x_ptr, stride_xm, ws_ptr, mod_ptr, stride_modm, modp_ptr, lnw_ptr,
                        lnb_ptr, out_ptr, stride_om, K, eps, SH: tl.constexpr, SC: tl.constexpr,
                        AFFINE: tl.constexpr, PARTS: tl.constexpr, BK: tl.constexpr,
-                       PDL: tl.constexpr):
+                       PRE: tl.constexpr, PDL: tl.constexpr):
         """Row m: out = LayerNorm(x)[* w + b][* (1 + scale) + shift], in out's dtype; the adaLN
         shift / scale are the token's time modulation (M, 6, K) plus the layer's own (6, K).
         PARTS > 0: first the last split-K GEMM's partials are added into x
-        (:func:`_fold_row`; x then dense, stride K)."""
-        _enter(PDL)
+        (:func:`_fold_row`; x then dense, stride K). PRE: the affine weights and modulation
+        (which no kernel of the step writes) are loaded before the PDL wait."""
         m = tl.program_id(0)
         k = tl.arange(0, BK)
         kk = k < K
+        if PRE:
+            w, b, sh, sc = _ln_operands(m, k, kk, K, mod_ptr, stride_modm, modp_ptr, lnw_ptr,
+                                        lnb_ptr, SH, SC, AFFINE)
+        _enter(PDL)
+        if not PRE:
+            w, b, sh, sc = _ln_operands(m, k, kk, K, mod_ptr, stride_modm, modp_ptr, lnw_ptr,
+                                        lnb_ptr, SH, SC, AFFINE)
         if PARTS:
             x = _fold_row(x_ptr, ws_ptr, m, k, kk, K, PARTS)
         else:
@@ -263,14 +292,8 @@ if triton is not None:
         xc = tl.where(kk, x - mean, 0.0)
         h = xc / tl.sqrt(tl.sum(xc * xc, 0) / K + eps)
         if AFFINE:
-            h = (h * tl.load(lnw_ptr + k, mask=kk, other=0.0).to(tl.float32)
-                 + tl.load(lnb_ptr + k, mask=kk, other=0.0).to(tl.float32))
+            h = h * w + b
         if SH >= 0:
-            row = mod_ptr + m * stride_modm + k
-            sh = (tl.load(row + SH * K, mask=kk, other=0.0).to(tl.float32)
-                  + tl.load(modp_ptr + SH * K + k, mask=kk, other=0.0).to(tl.float32))
-            sc = (tl.load(row + SC * K, mask=kk, other=0.0).to(tl.float32)
-                  + tl.load(modp_ptr + SC * K + k, mask=kk, other=0.0).to(tl.float32))
             h = h * (1.0 + sc) + sh
         tl.store(out_ptr + m * stride_om + k, h.to(out_ptr.dtype.element_ty), mask=kk)
 
@@ -759,6 +782,7 @@ class FusedActionStep:
             x, x.stride(0), x if ws is None else ws.ws, mod, mod.stride(0), modp,
             x if w is None else w, x if w is None else ln.bias, out, out.stride(0), K, ln.eps,
             SH=sh, SC=sc, AFFINE=w is not None, PARTS=parts, BK=_pow2(K),
+            PRE=bool(self.blocks.ln_pre),
             num_warps=self.blocks.ln_warps, **self._launch)
 
     def _attn_args(self, k, v, km, Nq: int, Nk: int) -> dict:

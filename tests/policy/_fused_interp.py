@@ -392,13 +392,14 @@ CASES = {
     # head, cross-q tiles that do not nest with heads
     # operands loaded before the PDL wait: context key blocks (several, in blocks of 16, for
     # the self-attention; all for the cross-attention), the GEMM epilogues' bias / gate /
-    # norm weights, with atomic and with deterministic split-K, and without qk norm or gate
+    # norm weights, the LayerNorms' affine weights and modulation (ln_pre), with atomic and with
+    # deterministic split-K, and without qk norm or gate
     "preload": lambda: check_step(ONE, Blocks(kv_preload=2, pre_epi=1, bk=16, bn=16, bkv=16,
                                                target_ctas=12, atomic=1), repeatable=False),
-    "preload_det": lambda: check_step(ONE, Blocks(kv_preload=1, pre_epi=1)),
+    "preload_det": lambda: check_step(ONE, Blocks(kv_preload=1, pre_epi=1, ln_pre=1)),
     "preload_plain": lambda: check_step({**ONE, "causal_actions": False, "action_cross_attn": False,
                                          "qk_norm": False}, Blocks(kv_preload=2, pre_epi=1,
-                                                                   bkv=16)),
+                                                                   bkv=16, ln_pre=1)),
     # per-GEMM tiles: QKV row tiles of 16 (24 rows: two, one partial), cross-q / FFN-up
     # columns of 16 while the residual GEMMs keep 32
     "gemm_tiles": lambda: check_step(ONE, Blocks(qkv_bm=16, wide_bn=16)),
