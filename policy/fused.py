@@ -158,7 +158,7 @@ class Blocks:
     attn_warps: int = 4
     ln_warps: int = 8
     # 1: each LayerNorm loads its affine weights and modulation before the PDL wait
-    ln_pre: int = 0
+    ln_pre: int = 1
     attn_bq: int = 16  # query rows of an attention program (0: all of a head's, one program)
     # 1: the sampler runs its Euler steps through ``FusedActionStep.integrate``, the work
     # between two steps (output norm, heads, update, prefix, encoders, layer 0's first

@@ -404,7 +404,7 @@ CASES = {
     # columns of 16 while the residual GEMMs keep 32
     "gemm_tiles": lambda: check_step(ONE, Blocks(qkv_bm=16, wide_bn=16)),
     # nothing before the PDL wait, every GEMM on the one column tile, the first defaults
-    "no_preload": lambda: check_step(ONE, Blocks(kv_preload=0, pre_epi=0, wide_bn=0,
+    "no_preload": lambda: check_step(ONE, Blocks(kv_preload=0, pre_epi=0, ln_pre=0, wide_bn=0,
                                                   attn_stages=2, attn_warps=4, ln_warps=4)),
     "hd24": lambda: check_step({**ONE, "head_dim": 24}, None),
     "plain": lambda: check_step({**ONE, "causal_actions": False, "action_cross_attn": False,
