@@ -36,6 +36,12 @@ loaded one after another, 22.86-22.93 ms against 21.97 (run 2). One step
 LayerNorms in 16 / 4 warps 1.57 / 1.63. The whole call on the default again (run 4): 22.77-22.80
 ms, atomics 22.26-22.27; ``paper-noax`` 18.05-18.06 against 17.65-17.71 ms.
 
+Each LayerNorm loads its affine weights and adaLN modulation (which no kernel of the step writes)
+before the PDL wait (``Blocks.ln_pre``, the default): a step 1.567-1.582 -> 1.551-1.567 ms, with
+atomics 1.483 -> 1.474; the call 22.45 -> 22.36 ms, with atomics 21.67 -> 21.49 (run 7); at the
+new default (run 8, the same machine) 22.43 against 22.52 ms with ``ln_pre=0``, atomics 21.51-21.57
+ms, ``paper-noax`` 17.77-17.88 against 17.94 ms, atomics 17.21-17.26.
+
 Tried and removed, each slower on the GPU (``benchmarks/results/fused_H100.json``,
 ``fused_overlap_2026-12-22.json``; the code is in the history at 1aa1bd8, 38846bc and
 5e5b64b): split-K in the QKV and up-projection GEMMs too (2.36 against 2.06 ms a step, H100);
