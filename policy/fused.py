@@ -775,19 +775,16 @@ class FusedActionStep:
                              f"{x.stride()}")
         return shape.split
 
-    def _ln(self, x, mod, modp, ln, out, sh, sc, ws=None, after: _Launch | None = None):
+    def _ln(self, x, mod, modp, ln, out, sh, sc, ws: _Workspace, after: _Launch | None):
         """out = LayerNorm ``ln``(x) [modulated by columns sh, sc of mod + modp]; ``after``:
-        the residual GEMM run since x was last read, whose split-K partials (in the workspace
-        ``ws``) are added into x first."""
+        the residual GEMM run since x was last read (None: none), whose split-K partials (in
+        the workspace ``ws``) are added into x first."""
         M, K = x.shape
         w = getattr(ln, "weight", None)
-        parts = self._parts(x, after)
-        if parts and ws is None:
-            raise ValueError("adding split-K partials needs the workspace that holds them")
         _ln_mod_kernel[(M,)](
-            x, x.stride(0), x if ws is None else ws.ws, mod, mod.stride(0), modp,
+            x, x.stride(0), ws.ws, mod, mod.stride(0), modp,
             x if w is None else w, x if w is None else ln.bias, out, out.stride(0), K, ln.eps,
-            SH=sh, SC=sc, AFFINE=w is not None, PARTS=parts, BK=_pow2(K),
+            SH=sh, SC=sc, AFFINE=w is not None, PARTS=self._parts(x, after), BK=_pow2(K),
             PRE=bool(self.blocks.ln_pre),
             num_warps=self.blocks.ln_warps, **self._launch)
 
